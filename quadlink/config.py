@@ -1,0 +1,542 @@
+"""Scenario configuration: YAML -> typed, validated objects.
+
+Every problem is a ``QuadlinkError`` whose one-line message names the file, the key path and
+what was expected, e.g.::
+
+    configs/x.yaml: rates.outer_hz: expected a number > 0, got -5
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple, TypeVar
+
+import numpy as np
+import yaml
+
+from .control.gains import PROFILES, GainSet
+from .control.ismc import IsmcGains
+from .control.pd import PdGains
+from .control.rise import RiseGains
+from .errors import QuadlinkError
+from .formation import Formation, RotatingPolygon, StaticOffsets, slot_positions
+from .trajectory import Circle, Figure8, Line, Trajectory, Waypoints
+
+T = TypeVar("T")
+Vec3 = tuple[float, float, float]
+
+
+class _Node:
+    """A mapping being read: remembers its file and key path and which keys were used."""
+
+    def __init__(self, data: Any, source: str, path: str) -> None:
+        self.source = source
+        self.path = path
+        if data is None:
+            data = {}
+        if not isinstance(data, Mapping):
+            self.fail(path, f"expected a mapping, got {_show(data)}")
+        self.data: Mapping[str, Any] = data
+        self.used: set[str] = set()
+
+    def key(self, name: str) -> str:
+        return f"{self.path}.{name}" if self.path else name
+
+    def fail(self, key: str, msg: str) -> None:
+        raise QuadlinkError(f"{self.source}: {key or '(top level)'}: {msg}")
+
+    def has(self, name: str) -> bool:
+        return name in self.data
+
+    def raw(self, name: str, default: Any = None) -> Any:
+        self.used.add(name)
+        return self.data.get(name, default)
+
+    def child(self, name: str) -> _Node:
+        return _Node(self.raw(name), self.source, self.key(name))
+
+    def number(self, name: str, default: float | None = None, *, minimum: float | None = None,
+               positive: bool = False, optional: bool = False) -> float:
+        value = self.raw(name, default)
+        if value is None and optional:
+            return math.nan
+        if value is None:
+            self.fail(self.key(name), "required: expected a number")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            self.fail(self.key(name), f"expected a finite number, got {_show(value)}")
+        if positive and not value > 0:
+            self.fail(self.key(name), f"expected a number > 0, got {_show(value)}")
+        if minimum is not None and value < minimum:
+            self.fail(self.key(name), f"expected a number >= {minimum}, got {_show(value)}")
+        return float(value)
+
+    def integer(self, name: str, default: int, *, minimum: int = 0) -> int:
+        value = self.raw(name, default)
+        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+            self.fail(self.key(name), f"expected a whole number >= {minimum}, got {_show(value)}")
+        return int(value)
+
+    def boolean(self, name: str, default: bool) -> bool:
+        value = self.raw(name, default)
+        if not isinstance(value, bool):
+            self.fail(self.key(name), f"expected true or false, got {_show(value)}")
+        return bool(value)
+
+    def choice(self, name: str, default: str, options: tuple[str, ...]) -> str:
+        value = self.raw(name, default)
+        if value not in options:
+            self.fail(self.key(name), f"expected one of {', '.join(options)}, got {_show(value)}")
+        return str(value)
+
+    def string(self, name: str, default: str | None = None) -> str:
+        value = self.raw(name, default)
+        if not isinstance(value, str) or not value:
+            self.fail(self.key(name), f"expected a non-empty string, got {_show(value)}")
+        return str(value)
+
+    def vector(self, name: str, default: Vec3 | None = None, *, positive: bool = False,
+               minimum: float | None = None) -> Vec3:
+        value = self.raw(name, default)
+        return _vec3(value, self, self.key(name), positive=positive, minimum=minimum)
+
+    def finish(self) -> None:
+        unknown = sorted(set(self.data) - self.used)
+        if unknown:
+            known = ", ".join(sorted(self.used))
+            self.fail(self.key(str(unknown[0])), f"unknown key (known here: {known})")
+
+
+def _show(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _vec3(value: Any, node: _Node, key: str, *, positive: bool = False,
+          minimum: float | None = None) -> Vec3:
+    ok = isinstance(value, (list, tuple)) and len(value) == 3 and all(
+        isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in value
+    )
+    if not ok:
+        node.fail(key, f"expected a list of 3 numbers, got {_show(value)}")
+    if positive and not all(x > 0 for x in value):
+        node.fail(key, f"expected 3 numbers > 0, got {_show(value)}")
+    if minimum is not None and not all(x >= minimum for x in value):
+        node.fail(key, f"expected 3 numbers >= {minimum}, got {_show(value)}")
+    return (float(value[0]), float(value[1]), float(value[2]))
+
+
+# ----------------------------------------------------------------------------- the objects
+
+
+@dataclass(frozen=True)
+class Rates:
+    outer_hz: float
+    attitude_hz: float
+    plant_hz: float
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    max_tilt_rad: float  # pi/2 at most: thrust is never commanded pointing down
+    thrust_min_weight: float  # multiples of the vehicle's hover thrust (m g)
+    thrust_max_weight: float
+
+
+@dataclass(frozen=True)
+class AirframeConfig:
+    mass_kg: float = 0.65
+    inertia_kg_m2: Vec3 = (7.5e-3, 7.5e-3, 1.3e-2)
+    drag_linear_n_s_m: Vec3 = (0.01, 0.01, 0.01)
+    drag_angular_n_m_s: Vec3 = (0.1, 0.1, 0.1)
+    arm_m: float = 0.2
+    torque_coeff: float = 3.1e-7
+    thrust_coeff: float = 1.5e-6
+    rotor_speed_max_rad_s: float = 2582.0
+    rotors_reversible: bool = False
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    name: str
+    role: str  # leader | follower
+    spawn_enu_m: Vec3
+
+
+@dataclass(frozen=True)
+class DisturbanceConfig:
+    preset: str
+    step_enabled: bool
+    step_time_s: float
+    step_amplitude_n: float
+    step_axes: Vec3
+    torque_enabled: bool
+    torque_phase_s: float
+    torque_amplitude_nm: float
+    torque_axes: Vec3
+    pulse_enabled: bool
+    pulse_centers_s: tuple[float, ...]
+    pulse_width_s: float
+    pulse_amplitude_m_s2: float
+    pulse_axes: Vec3
+    wind_enu_m_s: Vec3
+    mass_scale: float
+    inertia_scale: float
+
+    def event_times(self) -> list[float]:
+        """Disturbance onsets: the step and each pulse (the metrics' events)."""
+        times: list[float] = []
+        if self.step_enabled and self.step_amplitude_n != 0.0:
+            times.append(self.step_time_s)
+        if self.pulse_enabled and self.pulse_amplitude_m_s2 != 0.0:
+            times.extend(self.pulse_centers_s)
+        return sorted(set(times))
+
+
+@dataclass(frozen=True)
+class MetricsConfig:
+    settle_threshold_m: float = 0.01
+    steady_window_s: float = 10.0
+    diverge_error_m: float = 100.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    source: str
+    name: str
+    duration_s: float
+    controller: str  # rise | pd
+    followers_model: str  # point-mass | quadrotor
+    gains: GainSet
+    gains_profile: str
+    rates: Rates
+    limits: LimitsConfig
+    airframe: AirframeConfig
+    reference: Trajectory
+    formation: Formation
+    vehicles: tuple[VehicleConfig, ...]
+    disturbances: DisturbanceConfig
+    record_hz: float
+    metrics: MetricsConfig = field(default_factory=MetricsConfig)
+
+    @property
+    def leaders(self) -> list[VehicleConfig]:
+        return [v for v in self.vehicles if v.role == "leader"]
+
+    @property
+    def followers(self) -> list[VehicleConfig]:
+        return [v for v in self.vehicles if v.role == "follower"]
+
+
+# ----------------------------------------------------------------------------- readers
+
+AXES = {"x": 0, "y": 1, "z": 2}
+
+
+def _axes(node: _Node, name: str, default: str) -> Vec3:
+    value = node.raw(name, default)
+    if not isinstance(value, str) or not value or any(c not in AXES for c in value) or len(set(value)) != len(value):
+        node.fail(node.key(name), f"expected a combination of the letters x, y, z (e.g. xy), got {_show(value)}")
+    mask = [0.0, 0.0, 0.0]
+    for c in value:
+        mask[AXES[c]] = 1.0
+    return (mask[0], mask[1], mask[2])
+
+
+def _rise_gains(node: _Node, base: RiseGains, names: tuple[str, str]) -> RiseGains:
+    lam = node.vector(names[0], tuple(base.lam), minimum=0.0)  # type: ignore[arg-type]
+    sig = node.vector(names[1], tuple(base.sigma), minimum=0.0)  # type: ignore[arg-type]
+    for key, vec in ((names[0], lam), (names[1], sig)):
+        if not all(x > 0.5 for x in vec):
+            node.fail(node.key(key), f"expected 3 numbers > 0.5 (the RISE stability condition), got {list(vec)}")
+    ks = node.vector("ks", tuple(base.ks), positive=True)  # type: ignore[arg-type]
+    beta = node.vector("beta", tuple(base.beta), minimum=0.0)  # type: ignore[arg-type]
+    node.finish()
+    return RiseGains(lam=np.array(lam), sigma=np.array(sig), ks=np.array(ks), beta=np.array(beta))
+
+
+def _gains(root: _Node) -> tuple[GainSet, str]:
+    value = root.raw("gains", "paper")
+    if isinstance(value, str):
+        if value not in PROFILES:
+            root.fail("gains", f"expected a profile name ({', '.join(PROFILES)}) or a mapping, got {_show(value)}")
+        return PROFILES[value], value
+    node = root.child("gains")
+    profile = node.choice("profile", "paper", tuple(PROFILES))
+    base = PROFILES[profile]
+    position = _rise_gains(node.child("position"), base.position, ("lambda", "sigma")) if node.has("position") else base.position
+    attitude = _rise_gains(node.child("attitude"), base.attitude, ("gamma", "delta")) if node.has("attitude") else base.attitude
+    formation = base.formation
+    if node.has("formation"):
+        f = node.child("formation")
+        formation = IsmcGains(
+            mu=np.array(f.vector("mu", tuple(base.formation.mu), positive=True)),  # type: ignore[arg-type]
+            k=np.array(f.vector("k", tuple(base.formation.k), positive=True)),  # type: ignore[arg-type]
+            c=np.array(f.vector("c", tuple(base.formation.c), minimum=0.0)),  # type: ignore[arg-type]
+            eps=np.array(f.vector("eps", tuple(base.formation.eps), minimum=0.0)),  # type: ignore[arg-type]
+        )
+        f.finish()
+    pd = {"position": base.pd_position, "attitude": base.pd_attitude, "formation": base.pd_formation}
+    if node.has("pd"):
+        p = node.child("pd")
+        for loop in tuple(pd):
+            if p.has(loop):
+                q = p.child(loop)
+                pd[loop] = PdGains(
+                    kp=np.array(q.vector("kp", tuple(pd[loop].kp), minimum=0.0)),  # type: ignore[arg-type]
+                    kd=np.array(q.vector("kd", tuple(pd[loop].kd), minimum=0.0)),  # type: ignore[arg-type]
+                )
+                q.finish()
+        p.finish()
+    td_r = node.number("td_r", base.td_r, positive=True)
+    node.finish()
+    gains = GainSet(position, attitude, formation, td_r, pd["position"], pd["attitude"], pd["formation"])
+    return gains, f"{profile} (edited)"
+
+
+def _reference(node: _Node) -> Trajectory:
+    kind = node.choice("kind", "line", ("line", "circle", "figure8", "waypoints"))
+    yaw = math.radians(node.number("yaw_deg", 0.0))
+    ref: Trajectory
+    if kind == "line":
+        ref = Line(node.vector("start_enu_m", (0.0, 0.0, 0.0)), node.vector("velocity_enu_m_s", (0.0, 0.0, 0.1)), yaw)
+    elif kind == "circle":
+        ref = Circle(node.vector("center_enu_m", (0.0, 0.0, 1.0)), node.number("radius_m", 2.0, positive=True),
+                     node.number("period_s", 20.0, positive=True), node.number("climb_rate_m_s", 0.0), yaw)
+    elif kind == "figure8":
+        ref = Figure8(node.vector("center_enu_m", (0.0, 0.0, 1.0)), node.number("size_m", 3.0, positive=True),
+                      node.number("period_s", 30.0, positive=True), yaw)
+    else:
+        pts = node.raw("points_enu_m")
+        times = node.raw("times_s")
+        if not isinstance(pts, list) or len(pts) < 2:
+            node.fail(node.key("points_enu_m"), f"expected a list of at least 2 points [x, y, z], got {_show(pts)}")
+        points = tuple(_vec3(p, node, f"{node.key('points_enu_m')}[{i}]") for i, p in enumerate(pts))
+        if not isinstance(times, list) or len(times) != len(points) or not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) for x in times
+        ):
+            node.fail(node.key("times_s"), f"expected {len(points)} numbers, one per point, got {_show(times)}")
+        if any(b <= a for a, b in zip(times, times[1:], strict=False)):
+            node.fail(node.key("times_s"), f"expected strictly increasing times, got {_show(times)}")
+        ref = Waypoints(points, tuple(float(x) for x in times), yaw)
+    node.finish()
+    return ref
+
+
+def _formation(node: _Node) -> Formation:
+    kind = node.choice("kind", "rotating_polygon", ("rotating_polygon", "static"))
+    form: Formation
+    if kind == "rotating_polygon":
+        form = RotatingPolygon(node.integer("count", 6, minimum=1), node.number("radius_m", 6.0, positive=True),
+                               node.number("rate_rad_s", 0.1), node.number("height_m", 0.0))
+    else:
+        pts = node.raw("offsets_m")
+        if not isinstance(pts, list) or not pts:
+            node.fail(node.key("offsets_m"), f"expected a list of offsets [x, y, z], got {_show(pts)}")
+        form = StaticOffsets(tuple(_vec3(p, node, f"{node.key('offsets_m')}[{i}]") for i, p in enumerate(pts)))
+    node.finish()
+    return form
+
+
+def _airframe(node: _Node) -> AirframeConfig:
+    d = AirframeConfig()
+    a = AirframeConfig(
+        mass_kg=node.number("mass_kg", d.mass_kg, positive=True),
+        inertia_kg_m2=node.vector("inertia_kg_m2", d.inertia_kg_m2, positive=True),
+        drag_linear_n_s_m=node.vector("drag_linear_n_s_m", d.drag_linear_n_s_m, minimum=0.0),
+        drag_angular_n_m_s=node.vector("drag_angular_n_m_s", d.drag_angular_n_m_s, minimum=0.0),
+        arm_m=node.number("arm_m", d.arm_m, positive=True),
+        torque_coeff=node.number("torque_coeff", d.torque_coeff, positive=True),
+        thrust_coeff=node.number("thrust_coeff", d.thrust_coeff, positive=True),
+        rotor_speed_max_rad_s=node.number("rotor_speed_max_rad_s", d.rotor_speed_max_rad_s, positive=True),
+        rotors_reversible=node.boolean("rotors_reversible", d.rotors_reversible),
+    )
+    node.finish()
+    return a
+
+
+class Preset(NamedTuple):
+    step_n: float
+    torque_nm: float
+    pulse_m_s2: float
+
+
+DISTURBANCE_PRESETS: dict[str, Preset] = {
+    "nominal": Preset(step_n=2.0, torque_nm=0.6, pulse_m_s2=10.0),  # Eq. (67)
+    "increased": Preset(step_n=3.0, torque_nm=0.8, pulse_m_s2=12.0),  # Eq. (68)
+    "none": Preset(step_n=0.0, torque_nm=0.0, pulse_m_s2=0.0),
+}
+
+
+def _disturbances(node: _Node, preset_override: str | None) -> DisturbanceConfig:
+    preset_name = node.choice("preset", "nominal", tuple(DISTURBANCE_PRESETS))
+    if preset_override is not None:
+        preset_name = preset_override
+    p = DISTURBANCE_PRESETS[preset_name]
+    step = node.child("leader_step")
+    torque = node.child("leader_torque")
+    pulse = node.child("follower_pulse")
+    centers = pulse.raw("centers_s", [10.0, 60.0])
+    if not isinstance(centers, list) or not all(
+        isinstance(x, (int, float)) and not isinstance(x, bool) for x in centers
+    ):
+        pulse.fail(pulse.key("centers_s"), f"expected a list of times in seconds, got {_show(centers)}")
+    cfg = DisturbanceConfig(
+        preset=preset_name,
+        step_enabled=step.boolean("enabled", True),
+        step_time_s=step.number("time_s", 50.0, minimum=0.0),
+        step_amplitude_n=step.number("amplitude_n", p.step_n),
+        step_axes=_axes(step, "axes", "xyz"),
+        torque_enabled=torque.boolean("enabled", True),
+        torque_phase_s=torque.number("phase_s", 20.0),
+        torque_amplitude_nm=torque.number("amplitude_nm", p.torque_nm),
+        torque_axes=_axes(torque, "axes", "xyz"),
+        pulse_enabled=pulse.boolean("enabled", True),
+        pulse_centers_s=tuple(float(x) for x in centers),
+        pulse_width_s=pulse.number("width_s", 0.1, positive=True),
+        pulse_amplitude_m_s2=pulse.number("amplitude_m_s2", p.pulse_m_s2),
+        pulse_axes=_axes(pulse, "axes", "xyz"),
+        wind_enu_m_s=node.vector("wind_enu_m_s", (0.0, 0.0, 0.0)),
+        mass_scale=node.number("mass_scale", 1.0, positive=True),
+        inertia_scale=node.number("inertia_scale", 1.0, positive=True),
+    )
+    for sub in (step, torque, pulse):
+        sub.finish()
+    node.finish()
+    return cfg
+
+
+def _rates(node: _Node, outer_override: float | None) -> Rates:
+    rates = Rates(
+        outer_hz=node.number("outer_hz", 50.0, positive=True),
+        attitude_hz=node.number("attitude_hz", 1000.0, positive=True),
+        plant_hz=node.number("plant_hz", 1000.0, positive=True),
+    )
+    node.finish()
+    if outer_override is not None:
+        if not outer_override > 0:
+            node.fail("--rate", f"expected a rate > 0 Hz, got {outer_override}")
+        rates = Rates(outer_override, rates.attitude_hz, rates.plant_hz)
+    for name, hz in (("outer_hz", rates.outer_hz), ("attitude_hz", rates.attitude_hz)):
+        ratio = rates.plant_hz / hz
+        if hz > rates.plant_hz or abs(ratio - round(ratio)) > 1e-9:
+            node.fail(node.key(name), f"expected a rate that divides plant_hz ({rates.plant_hz:g} Hz) evenly, got {hz:g}")
+    return rates
+
+
+def _limits(node: _Node) -> LimitsConfig:
+    tilt = node.number("max_tilt_deg", None, optional=True)
+    if not math.isnan(tilt) and not 0.0 < tilt <= 90.0:
+        node.fail(node.key("max_tilt_deg"), f"expected an angle in (0, 90] degrees or null (90: never upside down), got {tilt:g}")
+    lo = node.number("thrust_min_weight", 0.0, minimum=0.0)
+    hi = node.number("thrust_max_weight", 3.0, positive=True)
+    if hi <= lo:
+        node.fail(node.key("thrust_max_weight"), f"expected more than thrust_min_weight ({lo:g}), got {hi:g}")
+    node.finish()
+    return LimitsConfig(math.radians(90.0 if math.isnan(tilt) else tilt), lo, hi)
+
+
+def _vehicles(root: _Node, formation: Formation, reference: Trajectory) -> tuple[VehicleConfig, ...]:
+    ref0 = reference(np.array([0.0]))
+    leader_spawn = tuple(float(x) for x in ref0.pos[0])
+    raw = root.raw("vehicles")
+    if raw is None:
+        slots = slot_positions(formation, np.asarray(leader_spawn), float(ref0.yaw[0]))
+        out = [VehicleConfig("leader", "leader", leader_spawn)]  # type: ignore[arg-type]
+        out += [VehicleConfig(f"follower{i + 1}", "follower", tuple(float(x) for x in s))  # type: ignore[misc]
+                for i, s in enumerate(slots)]
+        return tuple(out)
+    if not isinstance(raw, list) or not raw:
+        root.fail("vehicles", f"expected a list of vehicles, got {_show(raw)}")
+    vehicles: list[VehicleConfig] = []
+    n_follow = sum(1 for v in raw if isinstance(v, Mapping) and v.get("role") == "follower")
+    slots = slot_positions(formation, np.asarray(leader_spawn), float(ref0.yaw[0]))
+    k = 0
+    for i, item in enumerate(raw):
+        node = _Node(item, root.source, f"vehicles[{i}]")
+        name = node.string("name", f"vehicle{i}")
+        role = node.choice("role", "follower", ("leader", "follower"))
+        if role == "leader":
+            default = leader_spawn
+        else:
+            default = tuple(float(x) for x in slots[k]) if k < len(slots) else None
+            k += 1
+        spawn = node.vector("spawn_enu_m", default)  # type: ignore[arg-type]
+        node.finish()
+        vehicles.append(VehicleConfig(name, role, spawn))
+    names = [v.name for v in vehicles]
+    if len(set(names)) != len(names):
+        root.fail("vehicles", f"expected unique names, got {names}")
+    if sum(1 for v in vehicles if v.role == "leader") != 1:
+        root.fail("vehicles", "expected exactly one vehicle with role: leader")
+    if n_follow != formation.count:
+        root.fail("vehicles", f"expected {formation.count} followers (one per formation slot), got {n_follow}")
+    return tuple(vehicles)
+
+
+def load_scenario(
+    path: str | Path,
+    *,
+    controller: str | None = None,
+    disturbance: str | None = None,
+    followers: str | None = None,
+    outer_hz: float | None = None,
+) -> Scenario:
+    """Read and validate a scenario file; keyword arguments override what it says."""
+    source = str(path)
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise QuadlinkError(f"{source}: cannot read the config: {exc.strerror or exc}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}: " if mark is not None else ""
+        raise QuadlinkError(f"{source}: {where}not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    return scenario_from_dict(data, source, controller=controller, disturbance=disturbance,
+                              followers=followers, outer_hz=outer_hz)
+
+
+def scenario_from_dict(
+    data: Any,
+    source: str = "<config>",
+    *,
+    controller: str | None = None,
+    disturbance: str | None = None,
+    followers: str | None = None,
+    outer_hz: float | None = None,
+) -> Scenario:
+    root = _Node(data, source, "")
+    name = root.string("name", Path(source).stem)
+    duration = root.number("duration_s", 100.0, positive=True)
+    ctl = root.choice("controller", "rise", ("rise", "pd"))
+    fol = root.choice("followers_model", "point-mass", ("point-mass", "quadrotor"))
+    gains, profile = _gains(root)
+    rates = _rates(root.child("rates"), outer_hz)
+    limits = _limits(root.child("limits"))
+    airframe = _airframe(root.child("airframe"))
+    reference = _reference(root.child("reference"))
+    formation = _formation(root.child("formation"))
+    vehicles = _vehicles(root, formation, reference)
+    dist = _disturbances(root.child("disturbances"), disturbance)
+    out = root.child("output")
+    record_hz = out.number("record_hz", 200.0, positive=True)
+    out.finish()
+    m = root.child("metrics")
+    metrics = MetricsConfig(
+        settle_threshold_m=m.number("settle_threshold_m", 0.01, positive=True),
+        steady_window_s=m.number("steady_window_s", 10.0, positive=True),
+        diverge_error_m=m.number("diverge_error_m", 100.0, positive=True),
+    )
+    m.finish()
+    root.finish()
+    return Scenario(
+        source=source, name=name, duration_s=duration,
+        controller=controller or ctl, followers_model=followers or fol,
+        gains=gains, gains_profile=profile, rates=rates, limits=limits, airframe=airframe,
+        reference=reference, formation=formation, vehicles=vehicles, disturbances=dist,
+        record_hz=record_hz, metrics=metrics,
+    )

@@ -1,0 +1,64 @@
+"""Tracking differentiator, paper Eq. (12)-(14).
+
+x1 tracks the input signal, x2 its derivative and dx2/dt its second derivative; r [rad/s^2]
+bounds how fast x2 may change. Stepped by forward Euler at the caller's rate: run it at the
+attitude loop's rate on the held setpoint (DESIGN.md s6: at 50 Hz it chatters).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ._kernel import kernel
+
+Array = NDArray[np.float64]
+
+
+@kernel
+def wrap_pi(a: Array) -> Array:
+    """Wrap angles to [-pi, pi)."""
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@kernel
+def td_step(x1: Array, x2: Array, target: Array, r: float, dt: float) -> Array:
+    """One Euler step of Eq. (12) on (n, 3) states, in place; returns dx2/dt.
+
+    The tracking error x1 - target is wrapped to [-pi, pi) so that a yaw setpoint crossing
+    +-pi is tracked the short way round; roll and pitch never reach the wrap.
+    """
+    err = wrap_pi(x1 - target)
+    accel = -r * np.sign(err + x2 * np.abs(x2) / (2.0 * r))
+    x1 += dt * x2
+    x2 += dt * accel
+    return accel
+
+
+class TrackingDifferentiator:
+    """Eq. (12) for ``n`` vehicles x 3 angles. The first update starts at the input, at rest."""
+
+    def __init__(self, r: float, n: int = 1) -> None:
+        if not r > 0.0:
+            raise ValueError(f"tracking differentiator r must be > 0, got {r}")
+        self.r = float(r)
+        self.n = n
+        self.x1 = np.zeros((n, 3))
+        self.x2 = np.zeros((n, 3))
+        self._t_prev: float | None = None
+
+    def reset(self) -> None:
+        self._t_prev = None
+        self.x1[:] = 0.0
+        self.x2[:] = 0.0
+
+    def update(self, t: float, target: Array) -> tuple[Array, Array]:
+        """Returns (x1, x2): the tracked signal and its derivative estimate, (n, 3) each."""
+        target = np.ascontiguousarray(target, dtype=np.float64).reshape(self.n, 3)
+        if self._t_prev is None:
+            self.x1[:] = target
+            self.x2[:] = 0.0
+        else:
+            td_step(self.x1, self.x2, target, self.r, t - self._t_prev)
+        self._t_prev = t
+        return self.x1, self.x2

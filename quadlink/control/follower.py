@@ -1,0 +1,90 @@
+"""A follower's outer loop: ISMC (or PD) acceleration -> thrust vector -> limits -> inverter.
+
+The ISMC law commands an acceleration [m/s^2, world ENU]. A quadrotor turns it into a thrust
+vector through its hover-thrust calibration (the thrust that holds it up, in N), which is
+how real vehicles are flown (DESIGN.md s6): no mass model enters the law itself.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ._kernel import kernel
+from .inverter import invert, limit_thrust_vector
+from .ismc import ismc_step
+
+Array = NDArray[np.float64]
+
+GRAVITY = 9.81
+
+
+@kernel
+def formation_error(
+    pos_leader: Array,
+    vel_leader: Array,
+    yaw_leader: Array,
+    yaw_rate_leader: Array,
+    offset: Array,
+    offset_rate: Array,
+    pos: Array,
+    vel: Array,
+) -> tuple[Array, Array]:
+    """e = P_L + R_z(psi_L) d - P_F and its derivative (Eq. 53-55), (n, 3) each.
+
+    offset d and its rate are in the leader's heading frame (x forward, y left, z up).
+    """
+    c = np.cos(yaw_leader)
+    s = np.sin(yaw_leader)
+    n = pos.shape[0]
+    d_w = np.empty((n, 3))
+    d_w_dot = np.empty((n, 3))
+    d_w[:, 0] = c * offset[:, 0] - s * offset[:, 1]
+    d_w[:, 1] = s * offset[:, 0] + c * offset[:, 1]
+    d_w[:, 2] = offset[:, 2]
+    d_w_dot[:, 0] = c * offset_rate[:, 0] - s * offset_rate[:, 1] - yaw_rate_leader * d_w[:, 1]
+    d_w_dot[:, 1] = s * offset_rate[:, 0] + c * offset_rate[:, 1] + yaw_rate_leader * d_w[:, 0]
+    d_w_dot[:, 2] = offset_rate[:, 2]
+    return pos_leader + d_w - pos, vel_leader + d_w_dot - vel
+
+
+@kernel
+def accel_to_thrust_vector(accel: Array, hover_thrust_n: Array) -> Array:
+    """Thrust vector [N] (n, 3) that gives world acceleration accel (n, 3) to a vehicle whose
+    hover thrust is hover_thrust_n (n,)."""
+    v = accel + 0.0
+    v[:, 2] += GRAVITY
+    for j in range(3):
+        v[:, j] *= hover_thrust_n / GRAVITY
+    return v
+
+
+@kernel
+def follower_ismc_outer(
+    p_hat: Array,
+    residual: Array,
+    e: Array,
+    e_dot: Array,
+    yaw_d: Array,
+    hover_thrust_n: Array,
+    dt: float,
+    mu: Array,
+    k: Array,
+    c: Array,
+    eps: Array,
+    tilt_max: float,
+    u_min: float,
+    u_max: float,
+) -> tuple[Array, Array, Array, Array, Array]:
+    """ISMC (Eq. 60) for quadrotor followers, then the limited inverter.
+
+    Returns (eta_d (n, 3), u (n,), accel (n, 3), v before limits (n, 3), flags (n,)).
+    residual is kept in acceleration units, so the hold test matches the ISMC update.
+    """
+    a = ismc_step(p_hat, e, e_dot, dt, mu, k, c, eps, residual)
+    v = accel_to_thrust_vector(a, hover_thrust_n)
+    v_lim, flags = limit_thrust_vector(v, tilt_max, u_min, u_max)
+    for j in range(3):
+        residual[:, j] = (v[:, j] - v_lim[:, j]) * GRAVITY / hover_thrust_n
+    eta_d, u = invert(v_lim, yaw_d)
+    return eta_d, u, a, v, flags

@@ -1,0 +1,88 @@
+"""Improved sliding-mode formation law (ISMC), paper Eq. (56), (59), (60).
+
+    s      = de/dt + mu e                         (56)
+    dP/dt  = s,  P(0) = 0                         (59, read as the adaptive update)
+    u_F    = mu de/dt + k s + (c + eps) tanh(s) + P  (60)
+
+e = P_L + d_i(t) - P_F is the formation error in the world frame [m]; u_F is the follower's
+commanded acceleration [m/s^2]. P estimates the leader's acceleration and the disturbance,
+so the law needs no model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ._kernel import kernel
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class IsmcGains:
+    """Diagonal gains, each shape (3,): mu [1/s], k [1/s], c and eps [m/s^2]."""
+
+    mu: Array
+    k: Array
+    c: Array
+    eps: Array
+
+    def __post_init__(self) -> None:
+        for name in ("mu", "k", "c", "eps"):
+            value = np.asarray(getattr(self, name), dtype=np.float64).reshape(3)
+            object.__setattr__(self, name, value)
+
+
+@kernel
+def ismc_step(
+    p_hat: Array,
+    e: Array,
+    e_dot: Array,
+    dt: float,
+    mu: Array,
+    k: Array,
+    c: Array,
+    eps: Array,
+    residual: Array,
+) -> Array:
+    """One sampled ISMC update on (n, 3) arrays; p_hat is updated in place.
+
+    residual is what a downstream limiter cut off the previous command (zero if nothing):
+    an axis whose update (of sign s) would push further into the limit is held.
+    """
+    s = e_dot + mu * e
+    free = (s * residual <= 0.0).astype(np.float64)
+    p_hat += dt * s * free
+    return mu * e_dot + k * s + (c + eps) * np.tanh(s) + p_hat
+
+
+class Ismc:
+    """Stateful ISMC law for ``n`` followers; timestamps come from the caller."""
+
+    def __init__(self, gains: IsmcGains, n: int = 1) -> None:
+        self.gains = gains
+        self.n = n
+        self.p_hat = np.zeros((n, 3))
+        self._t_prev: float | None = None
+
+    def reset(self) -> None:
+        self.p_hat[:] = 0.0
+        self._t_prev = None
+
+    def update(
+        self, t: float, e: Array, e_dot: Array, residual: Array | None = None
+    ) -> Array:
+        dt = 0.0 if self._t_prev is None else t - self._t_prev
+        if dt < 0.0:
+            raise ValueError(f"ISMC time went backwards: {self._t_prev} -> {t}")
+        self._t_prev = t
+        e = np.ascontiguousarray(e, dtype=np.float64).reshape(self.n, 3)
+        e_dot = np.ascontiguousarray(e_dot, dtype=np.float64).reshape(self.n, 3)
+        res = np.zeros((self.n, 3)) if residual is None else np.ascontiguousarray(
+            residual, dtype=np.float64
+        ).reshape(self.n, 3)
+        g = self.gains
+        return ismc_step(self.p_hat, e, e_dot, dt, g.mu, g.k, g.c, g.eps, res)

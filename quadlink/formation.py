@@ -1,0 +1,75 @@
+"""Formation geometry: the desired offsets d_i(t) of the followers from the leader.
+
+Offsets are in the leader's heading frame (x along its yaw, y to its left, z up), as the
+body-frame distances of Eq. (53)-(54); the formation law rotates them by the leader's yaw.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+
+class Formation(Protocol):
+    @property
+    def count(self) -> int: ...
+
+    def offsets(self, t: Array) -> tuple[Array, Array]:
+        """(d (T, count, 3), d_dot (T, count, 3)) at times t (T,)."""
+        ...
+
+
+@dataclass(frozen=True)
+class RotatingPolygon:
+    """Eq. (65): d_i(t) = [R sin(w t + 2 pi i / N), R cos(w t + 2 pi i / N), h], i = 1..N.
+
+    The paper's rotating hexagon is N = 6, R = 6 m, w = 0.1 rad/s, h = 0.
+    """
+
+    count: int = 6
+    radius: float = 6.0
+    rate: float = 0.1
+    height: float = 0.0
+
+    def offsets(self, t: Array) -> tuple[Array, Array]:
+        t = np.asarray(t, dtype=np.float64)
+        phase = 2.0 * np.pi * np.arange(1, self.count + 1) / self.count
+        ang = self.rate * t[:, None] + phase[None, :]
+        d = np.empty((t.size, self.count, 3))
+        d[..., 0] = self.radius * np.sin(ang)
+        d[..., 1] = self.radius * np.cos(ang)
+        d[..., 2] = self.height
+        dd = np.empty_like(d)
+        dd[..., 0] = self.radius * self.rate * np.cos(ang)
+        dd[..., 1] = -self.radius * self.rate * np.sin(ang)
+        dd[..., 2] = 0.0
+        return d, dd
+
+
+@dataclass(frozen=True)
+class StaticOffsets:
+    """Fixed offsets (count, 3) [m]."""
+
+    points: tuple[tuple[float, float, float], ...]
+
+    @property
+    def count(self) -> int:
+        return len(self.points)
+
+    def offsets(self, t: Array) -> tuple[Array, Array]:
+        t = np.asarray(t, dtype=np.float64)
+        d = np.broadcast_to(np.asarray(self.points, dtype=np.float64), (t.size, self.count, 3))
+        return d.copy(), np.zeros((t.size, self.count, 3))
+
+
+def slot_positions(formation: Formation, leader_pos: Array, leader_yaw: float, t: float = 0.0) -> Array:
+    """World positions (count, 3) of the formation's slots: Eq. (66) at t = 0."""
+    d, _ = formation.offsets(np.array([t]))
+    c, s = np.cos(leader_yaw), np.sin(leader_yaw)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return np.asarray(leader_pos, dtype=np.float64) + d[0] @ rot.T

@@ -41,6 +41,9 @@ _njit: Any
 try:
     if os.environ.get("QUADLINK_NO_JIT"):
         raise ImportError
+    # Full LLVM optimization (level 3) doubles compile time here and buys no speed: these
+    # kernels are bound by array allocation, not arithmetic.
+    os.environ.setdefault("NUMBA_OPT", "1")
     import numba
     from numba import njit as _njit
 

@@ -235,6 +235,7 @@ def simulate(
         t=rec.t[:m].copy(), x=rec.x[:m].copy(), err=rec.err[:m].copy(), att_err=rec.att_err[:m].copy(),
         eta_d=rec.eta_d[:m].copy(), u=rec.u[:m].copy(), tau=rec.tau[:m].copy(), v=rec.v[:m].copy(),
         flags=rec.flags[:m].copy(), wall_s=wall, compile_s=compile_s,
+        extras={"n_quads": fleet.n_quads},
     )
     if status != engine.OK:
         result.diverged = True

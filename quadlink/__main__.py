@@ -1,0 +1,3 @@
+from quadlink.cli import main
+
+raise SystemExit(main())

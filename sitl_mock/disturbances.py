@@ -34,11 +34,19 @@ class Loads(NamedTuple):
 
 
 @kernel
+def load_factors(t: float, d: Loads) -> tuple[float, float, float]:
+    """The loads' time shapes at t [s]: (step 0/1, sin + cos, sum of pulses); each load is its
+    per-vehicle amplitude times its shape."""
+    step = 1.0 if t > d.step_time else 0.0
+    wave = np.sin(t + d.torque_phase) + np.cos(t + d.torque_phase)
+    pulse = 0.0
+    for c in d.pulse_centers:
+        pulse += np.exp(-0.5 * ((t - c) / d.pulse_width) ** 2)
+    return step, wave, pulse
+
+
+@kernel
 def loads_at(t: float, d: Loads) -> tuple[Array, Array, Array]:
     """(force [N], torque [N m], acceleration [m/s^2]), each (n, 3), at time t [s]."""
-    force = d.step_amp * (1.0 if t > d.step_time else 0.0)
-    torque = d.torque_amp * (np.sin(t + d.torque_phase) + np.cos(t + d.torque_phase))
-    g = 0.0
-    for c in d.pulse_centers:
-        g += np.exp(-0.5 * ((t - c) / d.pulse_width) ** 2)
-    return force, torque, d.pulse_amp * g
+    step, wave, pulse = load_factors(t, d)
+    return d.step_amp * step, d.torque_amp * wave, d.pulse_amp * pulse

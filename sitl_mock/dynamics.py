@@ -3,8 +3,8 @@
 State of each vehicle, one row of X (n, 12), world ENU (z up) and Euler ZYX as in the paper:
     [x, y, z, vx, vy, vz, phi, theta, psi, phi_dot, theta_dot, psi_dot]   [m, m/s, rad, rad/s]
 
-    m  xi''  = -K_xi (xi' - wind) + u R(eta) e3 - m g e3 + f_ext      (8), v = u R e3 as (10)
-    J  eta'' = -K_eta eta'        + tau                + tau_ext       (9)
+    m  xi''  = -K_xi (xi' - wind) + u R(eta) e3 - m g e3 + d_xi + m d_F   (8), v = u R e3 (10)
+    J  eta'' = -K_eta eta'        + tau                + d_eta          (9)
 
 The rotor level, Eq. (6)-(7), sits in front: ``mix`` turns a commanded thrust and torque
 into four rotor thrusts within [0, rotor_max] and back, so a command the rotors cannot
@@ -21,6 +21,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from quadlink.control import kernel
+
+from .disturbances import Loads, load_factors
 
 Array = NDArray[np.float64]
 
@@ -107,118 +109,154 @@ def thrust_axis_world(eta: Array) -> Array:
 
 
 @kernel
-def rotor_thrusts(thrust: Array, torque: Array, p: PlantParams) -> tuple[Array, Array]:
-    """Eq. (7) inverted and saturated to [rotor_min, rotor_max]: rotor thrusts f (n, 4) and a
-    saturation flag (n,).
+def mix(thrust: Array, torque: Array, p: PlantParams) -> tuple[Array, Array, Array]:
+    """Eq. (7) inverted, saturated to [rotor_min, rotor_max] and applied again: what the
+    rotors produce for a command, (u (n,), tau (n, 3), saturated (n,) as 0/1).
 
     Rotor order as in Eq. (7): tau1 = d (f2 - f4), tau2 = d (f3 - f1),
     tau3 = c (-f1 + f2 - f3 + f4). Like an airmode mixer, collective thrust moves (within
-    [0, 4 rotor_max]) so that all three torques fit; where they cannot, roll and pitch are
+    the rotors' range) so that all three torques fit; where they cannot, roll and pitch are
     kept first (scaled down only if no thrust makes them fit) and yaw gets what is left.
     """
     n = thrust.shape[0]
-    fmin = p.rotor_min
-    fmax = p.rotor_max
-    span = fmax - fmin
-    a = torque[:, 0] / (2.0 * p.arm)
-    b = torque[:, 1] / (2.0 * p.arm)
-    y = torque[:, 2] / (4.0 * p.yaw_per_thrust)
-    spread = np.maximum(np.abs(a), np.abs(b))
-    scale_rp = np.where(2.0 * spread > span, span / np.maximum(2.0 * spread, 1e-300), 1.0)
-    a = a * scale_rp
-    b = b * scale_rp
-    spread = spread * scale_rp
-    # Rotor offsets from the collective: f_i = base + off_i.
-    o1 = -b - y
-    o2 = a + y
-    o3 = b - y
-    o4 = -a + y
-    lo = fmin - np.minimum(np.minimum(o1, o2), np.minimum(o3, o4))
-    hi = fmax - np.maximum(np.maximum(o1, o2), np.maximum(o3, o4))
-    fits = lo <= hi
-    base_all = np.minimum(np.maximum(thrust / 4.0, lo), hi)
-    base_rp = np.minimum(np.maximum(thrust / 4.0, fmin + spread), fmax - spread)
-    base = np.where(fits, base_all, base_rp)
-    f = np.empty((n, 4))
-    f[:, 0] = base - b
-    f[:, 1] = base + a
-    f[:, 2] = base + b
-    f[:, 3] = base - a
-    up = np.minimum(np.minimum(fmax - f[:, 1], fmax - f[:, 3]), np.minimum(f[:, 0], f[:, 2]) - fmin)
-    down = np.minimum(np.minimum(f[:, 1], f[:, 3]) - fmin, np.minimum(fmax - f[:, 0], fmax - f[:, 2]))
-    y_sat = np.minimum(np.maximum(y, -down), up)
-    f[:, 0] -= y_sat
-    f[:, 1] += y_sat
-    f[:, 2] -= y_sat
-    f[:, 3] += y_sat
-    saturated = (scale_rp < 1.0) | (np.abs(base - thrust / 4.0) > 1e-9 * fmax) | (y_sat != y)
-    return f, saturated.astype(np.float64)
+    u_out = np.empty(n)
+    tau_out = np.empty((n, 3))
+    sat = np.zeros(n)
+    f = np.empty(4)
+    for i in range(n):
+        fmin = p.rotor_min[i]
+        fmax = p.rotor_max[i]
+        d = p.arm[i]
+        c = p.yaw_per_thrust[i]
+        a = torque[i, 0] / (2.0 * d)
+        b = torque[i, 1] / (2.0 * d)
+        y = torque[i, 2] / (4.0 * c)
+        spread = max(abs(a), abs(b))
+        rp_whole = 2.0 * spread <= fmax - fmin
+        if not rp_whole:
+            k = (fmax - fmin) / (2.0 * spread)
+            a *= k
+            b *= k
+            spread *= k
+        # Rotor offsets from the collective: f_j = base + o_j.
+        o1, o2, o3, o4 = -b - y, a + y, b - y, -a + y
+        lo = fmin - min(min(o1, o2), min(o3, o4))
+        hi = fmax - max(max(o1, o2), max(o3, o4))
+        want = thrust[i] / 4.0
+        if lo <= hi:
+            base = min(max(want, lo), hi)
+        else:
+            # Yaw cannot fit whole: centre the collective between the two yaw bounds, which
+            # gives yaw the most room and meets the branch above continuously at lo = hi.
+            base = min(max(0.5 * (lo + hi), fmin + spread), fmax - spread)
+        f[0] = base - b
+        f[1] = base + a
+        f[2] = base + b
+        f[3] = base - a
+        up = min(min(fmax - f[1], fmax - f[3]), min(f[0], f[2]) - fmin)
+        down = min(min(f[1], f[3]) - fmin, min(fmax - f[0], fmax - f[2]))
+        y_sat = min(max(y, -down), up)
+        f[0] -= y_sat
+        f[1] += y_sat
+        f[2] -= y_sat
+        f[3] += y_sat
+        # What came through whole is passed on exactly: recomputing it from f would add
+        # rounding noise that the controllers' anti-windup would read as saturation.
+        thrust_whole = base == want
+        yaw_whole = y_sat == y
+        sat[i] = 0.0 if (rp_whole and thrust_whole and yaw_whole) else 1.0
+        u_out[i] = thrust[i] if thrust_whole else f[0] + f[1] + f[2] + f[3]
+        tau_out[i, 0] = torque[i, 0] if rp_whole else d * (f[1] - f[3])
+        tau_out[i, 1] = torque[i, 1] if rp_whole else d * (f[2] - f[0])
+        tau_out[i, 2] = torque[i, 2] if yaw_whole else c * (-f[0] + f[1] - f[2] + f[3])
+    return u_out, tau_out, sat
 
 
 @kernel
-def mix(thrust: Array, torque: Array, p: PlantParams) -> tuple[Array, Array, Array]:
-    """What the rotors actually produce for a command: (u (n,), tau (n, 3), saturated (n,))."""
-    f, saturated = rotor_thrusts(thrust, torque, p)
-    u = f[:, 0] + f[:, 1] + f[:, 2] + f[:, 3]
-    tau = np.empty((thrust.shape[0], 3))
-    tau[:, 0] = p.arm * (f[:, 1] - f[:, 3])
-    tau[:, 1] = p.arm * (f[:, 2] - f[:, 0])
-    tau[:, 2] = p.yaw_per_thrust * (-f[:, 0] + f[:, 1] - f[:, 2] + f[:, 3])
-    return u, tau, saturated
-
-
-@kernel
-def quad_rhs(
-    x: Array, u: Array, tau: Array, force: Array, torque: Array, wind: Array, p: PlantParams
-) -> Array:
-    """dX/dt (n, 12) of Eq. (8)-(9). force/torque (n, 3) are external loads [N, N m]."""
-    dx = np.empty_like(x)
-    axis = thrust_axis_world(x[:, 6:9])
-    dx[:, 0:3] = x[:, 3:6]
-    for j in range(3):
-        dx[:, 3 + j] = (
-            -p.drag_linear[:, j] * (x[:, 3 + j] - wind[:, j]) + u * axis[:, j] + force[:, j]
-        ) / p.mass
-        dx[:, 9 + j] = (-p.drag_angular[:, j] * x[:, 9 + j] + tau[:, j] + torque[:, j]) / p.inertia[:, j]
-    dx[:, 5] -= GRAVITY
-    dx[:, 6:9] = x[:, 9:12]
-    return dx
-
-
-@kernel
-def point_mass_rhs(x: Array, accel: Array, accel_ext: Array) -> Array:
-    """Eq. (52), the followers' double integrator: P'' = u_F + d_F. Attitude rows stay still."""
-    dx = np.zeros_like(x)
-    dx[:, 0:3] = x[:, 3:6]
-    dx[:, 3:6] = accel + accel_ext
-    return dx
-
-
-@kernel
-def rk4_quad(
-    x: Array,
-    h: float,
-    u: Array,
-    tau: Array,
-    loads_force: Array,
-    loads_torque: Array,
-    wind: Array,
-    p: PlantParams,
+def _quad_deriv(
+    x: Array, u: Array, tau: Array, fs: float, ft: float, fp: float, d: Loads, p: PlantParams,
+    out: Array,
 ) -> None:
-    """One RK4 step of length h [s], in place. Inputs are held (zero-order hold);
-    loads_force/loads_torque (3, n, 3) are the external loads at t, t + h/2 and t + h."""
-    k1 = quad_rhs(x, u, tau, loads_force[0], loads_torque[0], wind, p)
-    k2 = quad_rhs(x + 0.5 * h * k1, u, tau, loads_force[1], loads_torque[1], wind, p)
-    k3 = quad_rhs(x + 0.5 * h * k2, u, tau, loads_force[1], loads_torque[1], wind, p)
-    k4 = quad_rhs(x + h * k3, u, tau, loads_force[2], loads_torque[2], wind, p)
-    x += (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    """dX/dt of Eq. (8)-(9) into out (n, 12); fs, ft, fp are the load shapes at this time."""
+    for i in range(x.shape[0]):
+        cphi, sphi = np.cos(x[i, 6]), np.sin(x[i, 6])
+        cth, sth = np.cos(x[i, 7]), np.sin(x[i, 7])
+        cpsi, spsi = np.cos(x[i, 8]), np.sin(x[i, 8])
+        axis0 = cphi * sth * cpsi + sphi * spsi
+        axis1 = cphi * sth * spsi - sphi * cpsi
+        axis2 = cphi * cth
+        m = p.mass[i]
+        for j in range(3):
+            out[i, j] = x[i, 3 + j]
+            out[i, 6 + j] = x[i, 9 + j]
+            force = d.step_amp[i, j] * fs + m * d.pulse_amp[i, j] * fp
+            drag = -p.drag_linear[i, j] * (x[i, 3 + j] - d.wind[i, j])
+            axis = axis0 if j == 0 else (axis1 if j == 1 else axis2)
+            out[i, 3 + j] = (drag + u[i] * axis + force) / m
+            torque = d.torque_amp[i, j] * ft
+            out[i, 9 + j] = (-p.drag_angular[i, j] * x[i, 9 + j] + tau[i, j] + torque) / p.inertia[i, j]
+        out[i, 5] -= GRAVITY
 
 
 @kernel
-def rk4_point_mass(x: Array, h: float, accel: Array, loads_accel: Array) -> None:
-    """One RK4 step of Eq. (52), in place; loads_accel (3, n, 3) at t, t + h/2, t + h."""
-    k1 = point_mass_rhs(x, accel, loads_accel[0])
-    k2 = point_mass_rhs(x + 0.5 * h * k1, accel, loads_accel[1])
-    k3 = point_mass_rhs(x + 0.5 * h * k2, accel, loads_accel[1])
-    k4 = point_mass_rhs(x + h * k3, accel, loads_accel[2])
-    x += (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+def _pm_deriv(x: Array, accel: Array, fp: float, d: Loads, out: Array) -> None:
+    """Eq. (52), P'' = u_F + d_F, into out (n, 12); attitude rows stay still."""
+    for i in range(x.shape[0]):
+        for j in range(3):
+            out[i, j] = x[i, 3 + j]
+            out[i, 3 + j] = accel[i, j] + d.pulse_amp[i, j] * fp
+            out[i, 6 + j] = 0.0
+            out[i, 9 + j] = 0.0
+
+
+@kernel
+def _rk4_combine(x: Array, h: float, k: Array) -> None:
+    for i in range(x.shape[0]):
+        for j in range(x.shape[1]):
+            x[i, j] += (h / 6.0) * (k[0, i, j] + 2.0 * k[1, i, j] + 2.0 * k[2, i, j] + k[3, i, j])
+
+
+@kernel
+def _stage(x: Array, k: Array, s: int, a: float, xs: Array) -> None:
+    for i in range(x.shape[0]):
+        for j in range(x.shape[1]):
+            xs[i, j] = x[i, j] + a * k[s, i, j]
+
+
+@kernel
+def rk4_quad(x: Array, t: float, h: float, u: Array, tau: Array, d: Loads, p: PlantParams) -> None:
+    """One RK4 step of Eq. (8)-(9) from time t [s] over h [s], in place, with thrust u (n,)
+    and torque tau (n, 3) held (zero-order hold) and the loads of ``d`` applied."""
+    n = x.shape[0]
+    k = np.empty((4, n, 12))
+    xs = np.empty((n, 12))
+    fs0, ft0, fp0 = load_factors(t, d)
+    fs1, ft1, fp1 = load_factors(t + 0.5 * h, d)
+    fs2, ft2, fp2 = load_factors(t + h, d)
+    _quad_deriv(x, u, tau, fs0, ft0, fp0, d, p, k[0])
+    _stage(x, k, 0, 0.5 * h, xs)
+    _quad_deriv(xs, u, tau, fs1, ft1, fp1, d, p, k[1])
+    _stage(x, k, 1, 0.5 * h, xs)
+    _quad_deriv(xs, u, tau, fs1, ft1, fp1, d, p, k[2])
+    _stage(x, k, 2, h, xs)
+    _quad_deriv(xs, u, tau, fs2, ft2, fp2, d, p, k[3])
+    _rk4_combine(x, h, k)
+
+
+@kernel
+def rk4_point_mass(x: Array, t: float, h: float, accel: Array, d: Loads) -> None:
+    """One RK4 step of Eq. (52) for point-mass followers, in place, accel (n, 3) held."""
+    n = x.shape[0]
+    k = np.empty((4, n, 12))
+    xs = np.empty((n, 12))
+    fp0 = load_factors(t, d)[2]
+    fp1 = load_factors(t + 0.5 * h, d)[2]
+    fp2 = load_factors(t + h, d)[2]
+    _pm_deriv(x, accel, fp0, d, k[0])
+    _stage(x, k, 0, 0.5 * h, xs)
+    _pm_deriv(xs, accel, fp1, d, k[1])
+    _stage(x, k, 1, 0.5 * h, xs)
+    _pm_deriv(xs, accel, fp1, d, k[2])
+    _stage(x, k, 2, h, xs)
+    _pm_deriv(xs, accel, fp2, d, k[3])
+    _rk4_combine(x, h, k)

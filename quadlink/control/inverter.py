@@ -46,8 +46,10 @@ def limit_thrust_vector(
         p = np.maximum(h * sa + v[:, 2] * ca, 0.0)
         h_new = np.where(over, p * sa, h)
         scale_h = np.where(h > 0.0, h_new / np.maximum(h, 1e-300), 0.0)
-        out[:, 0] = v[:, 0] * scale_h
-        out[:, 1] = v[:, 1] * scale_h
+        # np.where, not a multiply by h/h: an untouched v must come out bit for bit, or the
+        # anti-windup would read rounding noise as a limit.
+        out[:, 0] = np.where(over, v[:, 0] * scale_h, v[:, 0])
+        out[:, 1] = np.where(over, v[:, 1] * scale_h, v[:, 1])
         out[:, 2] = np.where(over, p * ca, v[:, 2])
         flags += np.where(over, float(TILT_LIMITED), 0.0)
     u = np.sqrt(out[:, 0] ** 2 + out[:, 1] ** 2 + out[:, 2] ** 2)

@@ -26,7 +26,7 @@ from quadlink.control.inverter import invert, limit_thrust_vector
 from quadlink.control.ismc import ismc_step
 from quadlink.control.leader import leader_pd_outer, leader_rise_outer
 from quadlink.control.pd import pd_step
-from sitl_mock.disturbances import Loads, loads_at
+from sitl_mock.disturbances import Loads
 from sitl_mock.dynamics import PlantParams, mix, rk4_point_mass, rk4_quad
 
 Array = NDArray[np.float64]
@@ -230,23 +230,6 @@ def inner_tick(first: bool, dt: float, c: Control, s: State) -> None:
 
 
 @kernel
-def _loads3(t: float, h: float, d: Loads, mass: Array) -> tuple[Array, Array, Array]:
-    """Loads at t, t + h/2, t + h as (3, n, 3) arrays: force, torque, acceleration."""
-    n = mass.shape[0]
-    force = np.empty((3, n, 3))
-    torque = np.empty((3, n, 3))
-    accel = np.empty((3, n, 3))
-    for i in range(3):
-        f, tq, a = loads_at(t + 0.5 * h * i, d)
-        force[i] = f
-        torque[i] = tq
-        accel[i] = a
-        for j in range(3):
-            force[i, :, j] += mass * a[:, j]
-    return force, torque, accel
-
-
-@kernel
 def run_steps(
     k0: int,
     k1: int,
@@ -298,9 +281,7 @@ def run_steps(
                 for j in range(3):
                     if abs(s.err[i, j]) > c.diverge_error:
                         return ERROR_TOO_LARGE, k, i
-        force, torque, _ = _loads3(t, h, loads_quad, plant.mass)
-        rk4_quad(x[:nq], h, u, tau, force, torque, loads_quad.wind, plant)
+        rk4_quad(x[:nq], t, h, u, tau, loads_quad, plant)
         if nq < n:
-            _, _, accel = _loads3(t, h, loads_point, np.zeros(n - nq))
-            rk4_point_mass(x[nq:], h, s.a_cmd, accel)
+            rk4_point_mass(x[nq:], t, h, s.a_cmd, loads_point)
     return OK, k1, -1

@@ -1,0 +1,56 @@
+"""``quadlink sim`` run as a user runs it: a subprocess, real files."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _quadlink(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "quadlink", *args], cwd=cwd, capture_output=True,
+                          text=True, timeout=600)
+
+
+def test_sim_writes_metrics_and_figures(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    p = _quadlink("sim", "--config", "configs/paper.yaml", "--duration", "12", "--out", str(out),
+                  "--compare", "--quiet")
+    assert p.returncode == 0, p.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert {"controller", "disturbance", "followers", "duration_s", "diverged", "vehicles"} <= set(m)
+    assert m["controller"] == "rise" and m["diverged"] is False
+    lead = m["vehicles"]["leader"]
+    assert {"role", "rms_m", "steady_mean_abs_m", "steady_mean_norm_m", "max_tilt_rad", "events",
+            "att_steady_mean_abs_rad", "att_events"} <= set(lead)
+    assert json.loads((out / "metrics_pd.json").read_text())["controller"] == "pd"
+    for name in ("formation_3d", "virtual_input", "leader_error", "control_inputs", "follower_errors"):
+        assert (out / f"{name}.png").stat().st_size > 10_000
+    assert "leader" in p.stdout and "follower6" in p.stdout
+    assert f"results in {out}" in p.stdout
+
+
+def test_divergence_exits_non_zero(tmp_path: Path) -> None:
+    p = _quadlink("sim", "--config", "configs/paper.yaml", "--controller", "pd", "--out", str(tmp_path),
+                  "--quiet")
+    assert p.returncode == 1
+    assert "DIVERGED: leader diverged at t =" in p.stdout
+    assert json.loads((tmp_path / "metrics.json").read_text())["diverged"] is True
+
+
+def test_config_error_is_one_line(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text((ROOT / "configs" / "paper.yaml").read_text().replace("outer_hz: 1000", "outer_hz: fast"))
+    p = _quadlink("sim", "--config", str(bad), "--out", str(tmp_path / "o"))
+    assert p.returncode == 2
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1
+    assert lines[0] == f"quadlink: error: {bad}: rates.outer_hz: expected a finite number, got 'fast'"
+    assert "Traceback" not in p.stderr
+
+
+def test_missing_config_is_one_line(tmp_path: Path) -> None:
+    p = _quadlink("sim", "--config", str(tmp_path / "nope.yaml"))
+    assert p.returncode == 2
+    assert p.stderr.startswith("quadlink: error: ") and "cannot read" in p.stderr

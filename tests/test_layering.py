@@ -1,0 +1,55 @@
+"""The dependency direction of DESIGN.md s2, read from the imports."""
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _imports(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text())
+    pkg = ".".join(path.relative_to(ROOT).with_suffix("").parts[:-1])
+    found: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = pkg.split(".")[: len(pkg.split(".")) - node.level + 1]
+                found.add(".".join([*base, node.module] if node.module else base))
+            elif node.module:
+                found.add(node.module)
+    return found
+
+
+def _modules(folder: str) -> dict[str, set[str]]:
+    return {str(p.relative_to(ROOT)): _imports(p) for p in (ROOT / folder).rglob("*.py")}
+
+
+def test_control_imports_only_numpy_and_itself() -> None:
+    allowed = ("numpy", "quadlink.control", "numba", "__future__", "dataclasses", "typing",
+               "collections", "os", "hashlib", "pathlib")
+    for mod, names in _modules("quadlink/control").items():
+        bad = [n for n in names if not n.startswith(allowed)]
+        assert not bad, f"{mod} imports {bad}"
+
+
+def test_sitl_mock_uses_only_quadlink_control() -> None:
+    for mod, names in _modules("sitl_mock").items():
+        bad = [n for n in names if n.startswith("quadlink") and not n.startswith("quadlink.control")]
+        assert not bad, f"{mod} imports {bad}"
+
+
+def test_only_composition_roots_import_sitl_mock() -> None:
+    roots = ("quadlink/cli.py", "quadlink/sim/")
+    for mod, names in _modules("quadlink").items():
+        if any(n.startswith("sitl_mock") for n in names):
+            assert mod.startswith(roots), f"{mod} imports sitl_mock"
+
+
+def test_bottom_layer_imports_nothing_above_it() -> None:
+    bottom = ("quadlink/control", "quadlink/formation.py", "quadlink/trajectory.py")
+    upper = ("quadlink.sim", "quadlink.cli", "quadlink.config", "quadlink.plots", "quadlink.metrics")
+    for mod, names in _modules("quadlink").items():
+        if mod.startswith(bottom):
+            assert not [n for n in names if n.startswith(upper)], mod

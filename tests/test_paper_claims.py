@@ -1,0 +1,106 @@
+"""The paper's claims (Sections 4-5), measured on full 100 s runs of configs/paper.yaml.
+
+Each run takes one to two seconds once the kernels are compiled; they are run once per module.
+"""
+
+from dataclasses import replace
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from quadlink.config import load_scenario
+from quadlink.sim import simulate
+from quadlink.sim.report import metrics_document
+
+PAPER = Path(__file__).resolve().parents[1] / "configs" / "paper.yaml"
+
+
+@cache
+def run(controller: str = "rise", disturbance: str = "nominal", followers: str = "point-mass") -> dict:
+    s = load_scenario(PAPER, controller=controller, disturbance=disturbance, followers=followers)
+    return metrics_document(simulate(s))
+
+
+def _event(v: dict, t: float) -> dict:
+    return next(e for e in v["events"] if e["t_s"] == t)
+
+
+def _followers(m: dict) -> list[dict]:
+    return [v for v in m["vehicles"].values() if v["role"] == "follower"]
+
+
+def test_rise_leader_nominal() -> None:
+    m = run()
+    assert not m["diverged"]
+    lead = m["vehicles"]["leader"]
+    assert max(lead["steady_mean_abs_m"]) <= 1e-3
+    step = _event(lead, 50.0)
+    assert 0.06 <= step["peak_abs_m"][0] <= 0.15
+    assert 0.06 <= step["peak_abs_m"][1] <= 0.15
+    assert 0.015 <= step["peak_abs_m"][2] <= 0.07
+    assert step["settle_s"] is not None and step["settle_s"] <= 5.0
+    assert max(lead["att_steady_mean_abs_rad"]) < 0.05
+
+
+def test_ismc_followers_nominal() -> None:
+    m = run()
+    assert len(_followers(m)) == 6
+    for v in _followers(m):
+        for t in (10.0, 60.0):
+            e = _event(v, t)
+            assert 0.01 <= e["peak_norm_m"] <= 0.1
+            assert e["settle_s"] is not None and e["settle_s"] <= 2.0
+        assert v["steady_mean_norm_m"] <= 2e-3
+
+
+def test_increased_disturbance_eq68() -> None:
+    nominal = _event(run()["vehicles"]["leader"], 50.0)
+    m = run(disturbance="increased")
+    assert not m["diverged"]
+    step = _event(m["vehicles"]["leader"], 50.0)
+    for axis in (0, 1):
+        assert 1.3 <= step["peak_abs_m"][axis] / nominal["peak_abs_m"][axis] <= 1.7
+    assert step["settle_s"] is not None and step["settle_s"] <= 6.0
+    for v in _followers(m):
+        for t in (10.0, 60.0):
+            e = _event(v, t)
+            assert e["peak_norm_m"] < 0.12
+            assert e["settle_s"] is not None and e["settle_s"] <= 2.0
+
+
+def test_pd_baseline_is_worse() -> None:
+    rise, pd = run(), run(controller="pd")
+    lead = pd["vehicles"]["leader"]
+    diverged_after_step = pd["diverged"] and pd["diverged_at_s"] > 50.0
+    steady_ratio = max(lead["steady_mean_abs_m"]) / max(rise["vehicles"]["leader"]["steady_mean_abs_m"])
+    assert diverged_after_step or steady_ratio >= 100.0
+    for name, v in pd["vehicles"].items():
+        if v["role"] == "follower":
+            ismc = _event(rise["vehicles"][name], 10.0)["peak_norm_m"]
+            assert _event(v, 10.0)["peak_norm_m"] >= 5.0 * ismc
+
+
+def test_quadrotor_followers_within_a_factor_two() -> None:
+    m = run(followers="quadrotor")
+    assert not m["diverged"]
+    for v in _followers(m):
+        for t in (10.0, 60.0):
+            e = _event(v, t)
+            assert 0.005 <= e["peak_norm_m"] <= 0.2
+            assert e["settle_s"] is not None and e["settle_s"] <= 4.0
+        assert v["steady_mean_norm_m"] <= 4e-3
+
+
+def test_runs_are_deterministic() -> None:
+    s = replace(load_scenario(PAPER), duration_s=12.0)
+    a, b = simulate(s), simulate(s)
+    assert np.array_equal(a.x, b.x)
+
+
+def test_divergence_is_reported_with_what_was_recorded() -> None:
+    m = run(controller="pd")
+    assert m["diverged"] is True
+    assert "leader diverged at t =" in m["diverged_reason"]
+    assert m["duration_s"] == pytest.approx(m["diverged_at_s"], abs=0.01)

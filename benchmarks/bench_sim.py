@@ -34,27 +34,42 @@ def main() -> None:
     t0 = time.perf_counter()
     warm = simulate(replace(base, duration_s=0.01))
     compile_s = time.perf_counter() - t0
-    for label, fol, target in (("(a) point-mass followers, 1 kHz", "point-mass", ""),
-                               ("(b) quadrotor followers, 1 kHz", "quadrotor", ">= 50x")):
+    for label, fol, target in (
+        ("(a) point-mass followers, 1 kHz", "point-mass", ""),
+        ("(b) quadrotor followers, 1 kHz", "quadrotor", ">= 50x"),
+    ):
         s = replace(base, followers_model=fol)
         best = min(simulate(s).wall_s for _ in range(args.repeat))
         rows.append(_row(label, s.duration_s, best, target))
     rng = np.random.default_rng(2)
-    variations = [Variation(mass_scale=float(rng.uniform(0.7, 1.3)),
-                            wind_enu_m_s=(float(rng.uniform(-3, 3)), float(rng.uniform(-3, 3)), 0.0),
-                            disturbance_scale=float(rng.uniform(0.5, 1.5))) for _ in range(args.batch)]
+    variations = [
+        Variation(
+            mass_scale=float(rng.uniform(0.7, 1.3)),
+            wind_enu_m_s=(float(rng.uniform(-3, 3)), float(rng.uniform(-3, 3)), 0.0),
+            disturbance_scale=float(rng.uniform(0.5, 1.5)),
+        )
+        for _ in range(args.batch)
+    ]
     s = replace(base, rates=Rates(outer_hz=1000.0, attitude_hz=2000.0, plant_hz=2000.0))
     r = simulate(s, variations=variations, record_hz=10.0)
-    rows.append(_row(f"(c) batch of {args.batch}, 2 kHz, mass +-30 %", s.duration_s * args.batch, r.wall_s,
-                     "< 60 s wall"))
+    rows.append(
+        _row(
+            f"(c) batch of {args.batch}, 2 kHz, mass +-30 %",
+            s.duration_s * args.batch,
+            r.wall_s,
+            "< 60 s wall",
+        )
+    )
     rows[-1][1] = f"{args.batch} x {s.duration_s:g}"
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
     for k, row in enumerate(rows):
         print("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)))
         if k == 0:
             print("  ".join("-" * w for w in widths))
-    print(f"\nfirst call (compile or load cached kernels): {compile_s:.1f} s; "
-          f"batch diverged: {r.diverged} {r.diverged_reason}")
+    print(
+        f"\nfirst call (compile or load cached kernels): {compile_s:.1f} s; "
+        f"batch diverged: {r.diverged} {r.diverged_reason}"
+    )
     del warm
 
 

@@ -31,14 +31,20 @@ def _run_sim(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from .config import load_scenario
+    from .control import JIT_ENABLED
     from .metrics import format_table, summary_rows
     from .plots import all_figures
     from .sim import simulate
     from .sim.report import metrics_document
-    from .sim.runner import print_progress
+    from .sim.runner import attitude_rate_warnings, print_progress
 
-    scenario = load_scenario(args.config, controller=args.controller, disturbance=args.disturbance,
-                             followers=args.followers, outer_hz=args.rate)
+    scenario = load_scenario(
+        args.config,
+        controller=args.controller,
+        disturbance=args.disturbance,
+        followers=args.followers,
+        outer_hz=args.rate,
+    )
     if args.duration is not None:
         if not args.duration > 0:
             raise QuadlinkError(f"--duration: expected a number of seconds > 0, got {args.duration:g}")
@@ -48,6 +54,8 @@ def _run_sim(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise QuadlinkError(f"--out {out}: cannot create the folder: {exc.strerror or exc}") from None
+    for warning in attitude_rate_warnings(scenario):
+        print(f"quadlink: warning: {warning}", file=sys.stderr)
     controllers = [scenario.controller]
     if args.compare:
         controllers.append("pd" if scenario.controller == "rise" else "rise")
@@ -55,15 +63,27 @@ def _run_sim(args: argparse.Namespace) -> int:
     status = EXIT_OK
     for k, ctl in enumerate(controllers):
         sc = replace(scenario, controller=ctl)
-        print(f"quadlink sim: {sc.name}: {ctl.upper()} controller, {sc.disturbances.preset} disturbances, "
-              f"{sc.followers_model} followers, {sc.duration_s:g} s at {sc.rates.outer_hz:g} Hz outer / "
-              f"{sc.rates.attitude_hz:g} Hz attitude", file=sys.stderr)
+        print(
+            f"quadlink sim: {sc.name}: {ctl.upper()} controller, {sc.disturbances.preset} disturbances, "
+            f"{sc.followers_model} followers, {sc.duration_s:g} s at {sc.rates.outer_hz:g} Hz outer / "
+            f"{sc.rates.attitude_hz:g} Hz attitude",
+            file=sys.stderr,
+        )
+        if k == 0 and not args.quiet and JIT_ENABLED:
+            print(
+                "  loading compiled kernels (the first run on a machine compiles them: about a minute)",
+                file=sys.stderr,
+            )
         result = simulate(sc, progress=None if args.quiet else print_progress())
+        if result.diverged and not args.quiet:
+            print(file=sys.stderr)
         doc = metrics_document(result)
         name = "metrics.json" if k == 0 else f"metrics_{ctl}.json"
         _write_json(out / name, doc)
-        print(f"\n{ctl.upper()}: {result.t[-1] if result.t.size else 0:.1f} s simulated in "
-              f"{result.wall_s:.2f} s ({result.compile_s:.1f} s loading compiled kernels)")
+        print(
+            f"\n{ctl.upper()}: {result.t[-1] if result.t.size else 0:.1f} s simulated in "
+            f"{result.wall_s:.2f} s ({result.compile_s:.1f} s loading compiled kernels)"
+        )
         print(format_table(summary_rows(doc)))
         if result.diverged:
             print(f"DIVERGED: {result.diverged_reason}")
@@ -80,12 +100,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="quadlink", description=__doc__)
     parser.add_argument("--version", action="version", version=f"quadlink {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
-    sim = sub.add_parser("sim", help="run a scenario in-process against the plant (no MAVLink)",
-                         description="Run the controllers against the paper's plant in one process.")
+    sim = sub.add_parser(
+        "sim",
+        help="run a scenario in-process against the plant (no MAVLink)",
+        description="Run the controllers against the paper's plant in one process.",
+    )
     sim.add_argument("--config", required=True, help="scenario YAML, e.g. configs/paper.yaml")
     sim.add_argument("--controller", choices=("rise", "pd"), help="override the config's controller")
-    sim.add_argument("--disturbance", choices=("nominal", "increased", "none"),
-                     help="Eq. (67), Eq. (68), or none")
+    sim.add_argument(
+        "--disturbance", choices=("nominal", "increased", "none"), help="Eq. (67), Eq. (68), or none"
+    )
     sim.add_argument("--followers", choices=("point-mass", "quadrotor"), help="follower model")
     sim.add_argument("--rate", type=float, metavar="HZ", help="outer-loop rate (position RISE, ISMC)")
     sim.add_argument("--duration", type=float, metavar="S", help="shorten or lengthen the run [s]")

@@ -8,14 +8,16 @@ what was expected, e.g.::
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple, TypeVar
+from typing import Any, NamedTuple
 
 import numpy as np
 import yaml
+from numpy.typing import NDArray
 
 from .control.gains import PROFILES, GainSet
 from .control.ismc import IsmcGains
@@ -25,8 +27,8 @@ from .errors import QuadlinkError
 from .formation import Formation, RotatingPolygon, StaticOffsets, slot_positions
 from .trajectory import Circle, Figure8, Line, Trajectory, Waypoints
 
-T = TypeVar("T")
 Vec3 = tuple[float, float, float]
+Array = NDArray[np.float64]
 
 
 class _Node:
@@ -58,8 +60,15 @@ class _Node:
     def child(self, name: str) -> _Node:
         return _Node(self.raw(name), self.source, self.key(name))
 
-    def number(self, name: str, default: float | None = None, *, minimum: float | None = None,
-               positive: bool = False, optional: bool = False) -> float:
+    def number(
+        self,
+        name: str,
+        default: float | None = None,
+        *,
+        minimum: float | None = None,
+        positive: bool = False,
+        optional: bool = False,
+    ) -> float:
         value = self.raw(name, default)
         if value is None and optional:
             return math.nan
@@ -97,8 +106,9 @@ class _Node:
             self.fail(self.key(name), f"expected a non-empty string, got {_show(value)}")
         return str(value)
 
-    def vector(self, name: str, default: Vec3 | None = None, *, positive: bool = False,
-               minimum: float | None = None) -> Vec3:
+    def vector(
+        self, name: str, default: Vec3 | None = None, *, positive: bool = False, minimum: float | None = None
+    ) -> Vec3:
         value = self.raw(name, default)
         return _vec3(value, self, self.key(name), positive=positive, minimum=minimum)
 
@@ -114,10 +124,11 @@ def _show(value: Any) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def _vec3(value: Any, node: _Node, key: str, *, positive: bool = False,
-          minimum: float | None = None) -> Vec3:
-    ok = isinstance(value, (list, tuple)) and len(value) == 3 and all(
-        isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in value
+def _vec3(value: Any, node: _Node, key: str, *, positive: bool = False, minimum: float | None = None) -> Vec3:
+    ok = (
+        isinstance(value, (list, tuple))
+        and len(value) == 3
+        and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in value)
     )
     if not ok:
         node.fail(key, f"expected a list of 3 numbers, got {_show(value)}")
@@ -237,8 +248,15 @@ AXES = {"x": 0, "y": 1, "z": 2}
 
 def _axes(node: _Node, name: str, default: str) -> Vec3:
     value = node.raw(name, default)
-    if not isinstance(value, str) or not value or any(c not in AXES for c in value) or len(set(value)) != len(value):
-        node.fail(node.key(name), f"expected a combination of the letters x, y, z (e.g. xy), got {_show(value)}")
+    if (
+        not isinstance(value, str)
+        or not value
+        or any(c not in AXES for c in value)
+        or len(set(value)) != len(value)
+    ):
+        node.fail(
+            node.key(name), f"expected a combination of the letters x, y, z (e.g. xy), got {_show(value)}"
+        )
     mask = [0.0, 0.0, 0.0]
     for c in value:
         mask[AXES[c]] = 1.0
@@ -250,7 +268,9 @@ def _rise_gains(node: _Node, base: RiseGains, names: tuple[str, str]) -> RiseGai
     sig = node.vector(names[1], tuple(base.sigma), minimum=0.0)  # type: ignore[arg-type]
     for key, vec in ((names[0], lam), (names[1], sig)):
         if not all(x > 0.5 for x in vec):
-            node.fail(node.key(key), f"expected 3 numbers > 0.5 (the RISE stability condition), got {list(vec)}")
+            node.fail(
+                node.key(key), f"expected 3 numbers > 0.5 (the RISE stability condition), got {list(vec)}"
+            )
     ks = node.vector("ks", tuple(base.ks), positive=True)  # type: ignore[arg-type]
     beta = node.vector("beta", tuple(base.beta), minimum=0.0)  # type: ignore[arg-type]
     node.finish()
@@ -261,13 +281,23 @@ def _gains(root: _Node) -> tuple[GainSet, str]:
     value = root.raw("gains", "paper")
     if isinstance(value, str):
         if value not in PROFILES:
-            root.fail("gains", f"expected a profile name ({', '.join(PROFILES)}) or a mapping, got {_show(value)}")
+            root.fail(
+                "gains", f"expected a profile name ({', '.join(PROFILES)}) or a mapping, got {_show(value)}"
+            )
         return PROFILES[value], value
     node = root.child("gains")
     profile = node.choice("profile", "paper", tuple(PROFILES))
     base = PROFILES[profile]
-    position = _rise_gains(node.child("position"), base.position, ("lambda", "sigma")) if node.has("position") else base.position
-    attitude = _rise_gains(node.child("attitude"), base.attitude, ("gamma", "delta")) if node.has("attitude") else base.attitude
+    position = (
+        _rise_gains(node.child("position"), base.position, ("lambda", "sigma"))
+        if node.has("position")
+        else base.position
+    )
+    attitude = (
+        _rise_gains(node.child("attitude"), base.attitude, ("gamma", "delta"))
+        if node.has("attitude")
+        else base.attitude
+    )
     formation = base.formation
     if node.has("formation"):
         f = node.child("formation")
@@ -301,24 +331,41 @@ def _reference(node: _Node) -> Trajectory:
     yaw = math.radians(node.number("yaw_deg", 0.0))
     ref: Trajectory
     if kind == "line":
-        ref = Line(node.vector("start_enu_m", (0.0, 0.0, 0.0)), node.vector("velocity_enu_m_s", (0.0, 0.0, 0.1)), yaw)
+        ref = Line(
+            node.vector("start_enu_m", (0.0, 0.0, 0.0)), node.vector("velocity_enu_m_s", (0.0, 0.0, 0.1)), yaw
+        )
     elif kind == "circle":
-        ref = Circle(node.vector("center_enu_m", (0.0, 0.0, 1.0)), node.number("radius_m", 2.0, positive=True),
-                     node.number("period_s", 20.0, positive=True), node.number("climb_rate_m_s", 0.0), yaw)
+        ref = Circle(
+            node.vector("center_enu_m", (0.0, 0.0, 1.0)),
+            node.number("radius_m", 2.0, positive=True),
+            node.number("period_s", 20.0, positive=True),
+            node.number("climb_rate_m_s", 0.0),
+            yaw,
+        )
     elif kind == "figure8":
-        ref = Figure8(node.vector("center_enu_m", (0.0, 0.0, 1.0)), node.number("size_m", 3.0, positive=True),
-                      node.number("period_s", 30.0, positive=True), yaw)
+        ref = Figure8(
+            node.vector("center_enu_m", (0.0, 0.0, 1.0)),
+            node.number("size_m", 3.0, positive=True),
+            node.number("period_s", 30.0, positive=True),
+            yaw,
+        )
     else:
         pts = node.raw("points_enu_m")
         times = node.raw("times_s")
         if not isinstance(pts, list) or len(pts) < 2:
-            node.fail(node.key("points_enu_m"), f"expected a list of at least 2 points [x, y, z], got {_show(pts)}")
+            node.fail(
+                node.key("points_enu_m"), f"expected a list of at least 2 points [x, y, z], got {_show(pts)}"
+            )
         points = tuple(_vec3(p, node, f"{node.key('points_enu_m')}[{i}]") for i, p in enumerate(pts))
-        if not isinstance(times, list) or len(times) != len(points) or not all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) for x in times
+        if (
+            not isinstance(times, list)
+            or len(times) != len(points)
+            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in times)
         ):
-            node.fail(node.key("times_s"), f"expected {len(points)} numbers, one per point, got {_show(times)}")
-        if any(b <= a for a, b in zip(times, times[1:], strict=False)):
+            node.fail(
+                node.key("times_s"), f"expected {len(points)} numbers, one per point, got {_show(times)}"
+            )
+        if any(b <= a for a, b in itertools.pairwise(times)):
             node.fail(node.key("times_s"), f"expected strictly increasing times, got {_show(times)}")
         ref = Waypoints(points, tuple(float(x) for x in times), yaw)
     node.finish()
@@ -329,13 +376,19 @@ def _formation(node: _Node) -> Formation:
     kind = node.choice("kind", "rotating_polygon", ("rotating_polygon", "static"))
     form: Formation
     if kind == "rotating_polygon":
-        form = RotatingPolygon(node.integer("count", 6, minimum=1), node.number("radius_m", 6.0, positive=True),
-                               node.number("rate_rad_s", 0.1), node.number("height_m", 0.0))
+        form = RotatingPolygon(
+            node.integer("count", 6, minimum=1),
+            node.number("radius_m", 6.0, positive=True),
+            node.number("rate_rad_s", 0.1),
+            node.number("height_m", 0.0),
+        )
     else:
         pts = node.raw("offsets_m")
         if not isinstance(pts, list) or not pts:
             node.fail(node.key("offsets_m"), f"expected a list of offsets [x, y, z], got {_show(pts)}")
-        form = StaticOffsets(tuple(_vec3(p, node, f"{node.key('offsets_m')}[{i}]") for i, p in enumerate(pts)))
+        form = StaticOffsets(
+            tuple(_vec3(p, node, f"{node.key('offsets_m')}[{i}]") for i, p in enumerate(pts))
+        )
     node.finish()
     return form
 
@@ -422,14 +475,20 @@ def _rates(node: _Node, outer_override: float | None) -> Rates:
     for name, hz in (("outer_hz", rates.outer_hz), ("attitude_hz", rates.attitude_hz)):
         ratio = rates.plant_hz / hz
         if hz > rates.plant_hz or abs(ratio - round(ratio)) > 1e-9:
-            node.fail(node.key(name), f"expected a rate that divides plant_hz ({rates.plant_hz:g} Hz) evenly, got {hz:g}")
+            node.fail(
+                node.key(name),
+                f"expected a rate that divides plant_hz ({rates.plant_hz:g} Hz) evenly, got {hz:g}",
+            )
     return rates
 
 
 def _limits(node: _Node) -> LimitsConfig:
     tilt = node.number("max_tilt_deg", None, optional=True)
     if not math.isnan(tilt) and not 0.0 < tilt <= 90.0:
-        node.fail(node.key("max_tilt_deg"), f"expected an angle in (0, 90] degrees or null (90: never upside down), got {tilt:g}")
+        node.fail(
+            node.key("max_tilt_deg"),
+            f"expected an angle in (0, 90] degrees or null (90: never upside down), got {tilt:g}",
+        )
     lo = node.number("thrust_min_weight", 0.0, minimum=0.0)
     hi = node.number("thrust_max_weight", 3.0, positive=True)
     if hi <= lo:
@@ -438,41 +497,43 @@ def _limits(node: _Node) -> LimitsConfig:
     return LimitsConfig(math.radians(90.0 if math.isnan(tilt) else tilt), lo, hi)
 
 
+def _vec(x: Array) -> Vec3:
+    return (float(x[0]), float(x[1]), float(x[2]))
+
+
 def _vehicles(root: _Node, formation: Formation, reference: Trajectory) -> tuple[VehicleConfig, ...]:
+    """The fleet: one leader at the reference's start, followers at their slots (Eq. 66)
+    unless the config places them."""
     ref0 = reference(np.array([0.0]))
-    leader_spawn = tuple(float(x) for x in ref0.pos[0])
+    leader_spawn = _vec(ref0.pos[0])
+    slots = [_vec(p) for p in slot_positions(formation, ref0.pos[0], float(ref0.yaw[0]))]
     raw = root.raw("vehicles")
     if raw is None:
-        slots = slot_positions(formation, np.asarray(leader_spawn), float(ref0.yaw[0]))
-        out = [VehicleConfig("leader", "leader", leader_spawn)]  # type: ignore[arg-type]
-        out += [VehicleConfig(f"follower{i + 1}", "follower", tuple(float(x) for x in s))  # type: ignore[misc]
-                for i, s in enumerate(slots)]
-        return tuple(out)
+        fleet = [VehicleConfig("leader", "leader", leader_spawn)]
+        fleet += [VehicleConfig(f"follower{i + 1}", "follower", p) for i, p in enumerate(slots)]
+        return tuple(fleet)
     if not isinstance(raw, list) or not raw:
         root.fail("vehicles", f"expected a list of vehicles, got {_show(raw)}")
+    roles = [v.get("role", "follower") if isinstance(v, Mapping) else None for v in raw]
+    if roles.count("leader") != 1:
+        root.fail("vehicles", "expected exactly one vehicle with role: leader")
+    if roles.count("follower") != formation.count:
+        root.fail(
+            "vehicles",
+            f"expected {formation.count} followers (one per formation slot), got {roles.count('follower')}",
+        )
     vehicles: list[VehicleConfig] = []
-    n_follow = sum(1 for v in raw if isinstance(v, Mapping) and v.get("role") == "follower")
-    slots = slot_positions(formation, np.asarray(leader_spawn), float(ref0.yaw[0]))
-    k = 0
+    free_slots = iter(slots)
     for i, item in enumerate(raw):
         node = _Node(item, root.source, f"vehicles[{i}]")
         name = node.string("name", f"vehicle{i}")
         role = node.choice("role", "follower", ("leader", "follower"))
-        if role == "leader":
-            default = leader_spawn
-        else:
-            default = tuple(float(x) for x in slots[k]) if k < len(slots) else None
-            k += 1
-        spawn = node.vector("spawn_enu_m", default)  # type: ignore[arg-type]
+        default = leader_spawn if role == "leader" else next(free_slots)
+        vehicles.append(VehicleConfig(name, role, node.vector("spawn_enu_m", default)))
         node.finish()
-        vehicles.append(VehicleConfig(name, role, spawn))
     names = [v.name for v in vehicles]
     if len(set(names)) != len(names):
         root.fail("vehicles", f"expected unique names, got {names}")
-    if sum(1 for v in vehicles if v.role == "leader") != 1:
-        root.fail("vehicles", "expected exactly one vehicle with role: leader")
-    if n_follow != formation.count:
-        root.fail("vehicles", f"expected {formation.count} followers (one per formation slot), got {n_follow}")
     return tuple(vehicles)
 
 
@@ -496,8 +557,9 @@ def load_scenario(
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}: " if mark is not None else ""
         raise QuadlinkError(f"{source}: {where}not valid YAML ({getattr(exc, 'problem', exc)})") from None
-    return scenario_from_dict(data, source, controller=controller, disturbance=disturbance,
-                              followers=followers, outer_hz=outer_hz)
+    return scenario_from_dict(
+        data, source, controller=controller, disturbance=disturbance, followers=followers, outer_hz=outer_hz
+    )
 
 
 def scenario_from_dict(
@@ -534,9 +596,20 @@ def scenario_from_dict(
     m.finish()
     root.finish()
     return Scenario(
-        source=source, name=name, duration_s=duration,
-        controller=controller or ctl, followers_model=followers or fol,
-        gains=gains, gains_profile=profile, rates=rates, limits=limits, airframe=airframe,
-        reference=reference, formation=formation, vehicles=vehicles, disturbances=dist,
-        record_hz=record_hz, metrics=metrics,
+        source=source,
+        name=name,
+        duration_s=duration,
+        controller=controller or ctl,
+        followers_model=followers or fol,
+        gains=gains,
+        gains_profile=profile,
+        rates=rates,
+        limits=limits,
+        airframe=airframe,
+        reference=reference,
+        formation=formation,
+        vehicles=vehicles,
+        disturbances=dist,
+        record_hz=record_hz,
+        metrics=metrics,
     )

@@ -6,6 +6,7 @@ tracking error xi_d - xi, each follower's formation error), vehicle by vehicle.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -42,16 +43,18 @@ def event_metrics(
     out: list[dict[str, Any]] = []
     bounds = [*list(events), math.inf]
     norm = np.linalg.norm(err, axis=1)
-    for t0, t1 in zip(bounds[:-1], bounds[1:], strict=True):
+    for t0, t1 in itertools.pairwise(bounds):
         w = (t >= t0) & (t < t1)
         if not np.any(w):
             continue
-        out.append({
-            "t_s": float(t0),
-            f"peak_abs_{unit}": [float(x) for x in np.max(np.abs(err[w]), axis=0)],
-            f"peak_norm_{unit}": float(np.max(norm[w])),
-            "settle_s": settle_time(t[w], norm[w], t0, threshold),
-        })
+        out.append(
+            {
+                "t_s": float(t0),
+                f"peak_abs_{unit}": [float(x) for x in np.max(np.abs(err[w]), axis=0)],
+                f"peak_norm_{unit}": float(np.max(norm[w])),
+                "settle_s": settle_time(t[w], norm[w], t0, threshold),
+            }
+        )
     return out
 
 
@@ -94,18 +97,30 @@ def summary_rows(metrics: dict[str, Any]) -> list[list[str]]:
     for name, v in metrics["vehicles"].items():
         by_t = {e["t_s"]: e for e in v["events"]}
         tilt = v.get("max_tilt_rad")
-        row = [name, v["role"], f"{1000 * v['steady_mean_norm_m']:.3f}",
-               "-" if tilt is None else f"{math.degrees(tilt):.1f}"]
+        row = [
+            name,
+            v["role"],
+            f"{1000 * v['steady_mean_norm_m']:.3f}",
+            "-" if tilt is None else f"{math.degrees(tilt):.1f}",
+        ]
         row += [f"{1000 * by_t[t]['peak_norm_m']:.1f}" if t in by_t else "-" for t in events]
-        row += ["never" if t in by_t and by_t[t]["settle_s"] is None else
-                (f"{by_t[t]['settle_s']:.2f}" if t in by_t else "-") for t in events]
+        row += [
+            "never"
+            if t in by_t and by_t[t]["settle_s"] is None
+            else (f"{by_t[t]['settle_s']:.2f}" if t in by_t else "-")
+            for t in events
+        ]
         rows.append(row)
     return rows
 
 
 def format_table(rows: list[list[str]]) -> str:
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
-    lines = ["  ".join(c.rjust(w) if j >= 2 else c.ljust(w) for j, (c, w) in enumerate(zip(r, widths, strict=True)))
-             for r in rows]
+    lines = [
+        "  ".join(
+            c.rjust(w) if j >= 2 else c.ljust(w) for j, (c, w) in enumerate(zip(r, widths, strict=True))
+        )
+        for r in rows
+    ]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)

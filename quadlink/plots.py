@@ -14,7 +14,7 @@ from typing import Any
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
 Run = tuple[str, Any]
 STYLES = ("-", "--", ":", "-.")
@@ -38,8 +38,14 @@ def formation_3d(runs: Sequence[Run], path: Path) -> Path:
     for k, (label, r) in enumerate(runs):
         for i, name in enumerate(r.names):
             p = r.x[:, i, 0:3]
-            ax.plot(p[:, 0], p[:, 1], p[:, 2], STYLES[k % 4], lw=1.4 if r.roles[i] == "leader" else 0.8,
-                    label=f"{name} ({label})" if len(runs) > 1 else name)
+            ax.plot(
+                p[:, 0],
+                p[:, 1],
+                p[:, 2],
+                STYLES[k % 4],
+                lw=1.4 if r.roles[i] == "leader" else 0.8,
+                label=f"{name} ({label})" if len(runs) > 1 else name,
+            )
     ax.set_xlabel("x east [m]")
     ax.set_ylabel("y north [m]")
     ax.set_zlabel("z up [m]")
@@ -63,8 +69,9 @@ def _per_axis(runs: Sequence[Run], path: Path, title: str, ylabel: str, series: 
 
 
 def virtual_input(runs: Sequence[Run], path: Path) -> Path:
-    return _per_axis(runs, path, "Leader virtual control input v (Eq. 26)", "v [N]",
-                     lambda r: r.v[:, _leader(r)])
+    return _per_axis(
+        runs, path, "Leader virtual control input v (Eq. 26)", "v [N]", lambda r: r.v[:, _leader(r)]
+    )
 
 
 def leader_error(runs: Sequence[Run], path: Path) -> Path:
@@ -97,8 +104,14 @@ def follower_errors(runs: Sequence[Run], path: Path) -> Path:
         ax = axes[p // cols][p % cols]
         for k, (label, r) in enumerate(runs):
             for j in range(3):
-                ax.plot(r.t, r.err[:, i, j], STYLES[k % 4], lw=0.8, color=f"C{j}",
-                        label=f"{AXIS[j]} ({label})" if len(runs) > 1 else AXIS[j])
+                ax.plot(
+                    r.t,
+                    r.err[:, i, j],
+                    STYLES[k % 4],
+                    lw=0.8,
+                    color=f"C{j}",
+                    label=f"{AXIS[j]} ({label})" if len(runs) > 1 else AXIS[j],
+                )
         ax.set_title(f"{first.names[i]} formation error")
         ax.set_ylabel("e [m]")
         ax.grid(alpha=0.3)

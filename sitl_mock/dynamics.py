@@ -143,7 +143,7 @@ def mix(thrust: Array, torque: Array, p: PlantParams) -> tuple[Array, Array, Arr
         lo = fmin - min(min(o1, o2), min(o3, o4))
         hi = fmax - max(max(o1, o2), max(o3, o4))
         want = thrust[i] / 4.0
-        if lo <= hi:
+        if lo <= hi:  # noqa: SIM108 (the else branch needs its comment)
             base = min(max(want, lo), hi)
         else:
             # Yaw cannot fit whole: centre the collective between the two yaw bounds, which
@@ -174,7 +174,14 @@ def mix(thrust: Array, torque: Array, p: PlantParams) -> tuple[Array, Array, Arr
 
 @kernel
 def _quad_deriv(
-    x: Array, u: Array, tau: Array, fs: float, ft: float, fp: float, d: Loads, p: PlantParams,
+    x: Array,
+    u: Array,
+    tau: Array,
+    fs: float,
+    ft: float,
+    fp: float,
+    d: Loads,
+    p: PlantParams,
     out: Array,
 ) -> None:
     """dX/dt of Eq. (8)-(9) into out (n, 12); fs, ft, fp are the load shapes at this time."""

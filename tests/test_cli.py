@@ -9,21 +9,31 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _quadlink(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "quadlink", *args], cwd=cwd, capture_output=True,
-                          text=True, timeout=600)
+    return subprocess.run(
+        [sys.executable, "-m", "quadlink", *args], cwd=cwd, capture_output=True, text=True, timeout=600
+    )
 
 
 def test_sim_writes_metrics_and_figures(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    p = _quadlink("sim", "--config", "configs/paper.yaml", "--duration", "12", "--out", str(out),
-                  "--compare", "--quiet")
+    p = _quadlink(
+        "sim", "--config", "configs/paper.yaml", "--duration", "12", "--out", str(out), "--compare", "--quiet"
+    )
     assert p.returncode == 0, p.stderr
     m = json.loads((out / "metrics.json").read_text())
     assert {"controller", "disturbance", "followers", "duration_s", "diverged", "vehicles"} <= set(m)
     assert m["controller"] == "rise" and m["diverged"] is False
     lead = m["vehicles"]["leader"]
-    assert {"role", "rms_m", "steady_mean_abs_m", "steady_mean_norm_m", "max_tilt_rad", "events",
-            "att_steady_mean_abs_rad", "att_events"} <= set(lead)
+    assert {
+        "role",
+        "rms_m",
+        "steady_mean_abs_m",
+        "steady_mean_norm_m",
+        "max_tilt_rad",
+        "events",
+        "att_steady_mean_abs_rad",
+        "att_events",
+    } <= set(lead)
     assert json.loads((out / "metrics_pd.json").read_text())["controller"] == "pd"
     for name in ("formation_3d", "virtual_input", "leader_error", "control_inputs", "follower_errors"):
         assert (out / f"{name}.png").stat().st_size > 10_000
@@ -32,8 +42,9 @@ def test_sim_writes_metrics_and_figures(tmp_path: Path) -> None:
 
 
 def test_divergence_exits_non_zero(tmp_path: Path) -> None:
-    p = _quadlink("sim", "--config", "configs/paper.yaml", "--controller", "pd", "--out", str(tmp_path),
-                  "--quiet")
+    p = _quadlink(
+        "sim", "--config", "configs/paper.yaml", "--controller", "pd", "--out", str(tmp_path), "--quiet"
+    )
     assert p.returncode == 1
     assert "DIVERGED: leader diverged at t =" in p.stdout
     assert json.loads((tmp_path / "metrics.json").read_text())["diverged"] is True

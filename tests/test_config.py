@@ -42,20 +42,27 @@ def test_overrides_from_the_command_line() -> None:
     assert s.disturbances.step_amplitude_n == 3.0
 
 
-@pytest.mark.parametrize(("edit", "key", "expected"), [
-    (lambda d: d.update(colour="red"), "colour", "unknown key"),
-    (lambda d: d["rates"].update(outer_hz=-5), "rates.outer_hz", "> 0"),
-    (lambda d: d["rates"].update(outer_hz=300), "rates.outer_hz", "divides plant_hz"),
-    (lambda d: d.update(controller="lqr"), "controller", "one of rise, pd"),
-    (lambda d: d["limits"].update(max_tilt_deg=120), "limits.max_tilt_deg", "(0, 90]"),
-    (lambda d: d["airframe"].update(mass_kg="heavy"), "airframe.mass_kg", "finite number"),
-    (lambda d: d["airframe"].update(inertia_kg_m2=[1, 2]), "airframe.inertia_kg_m2", "list of 3"),
-    (lambda d: d["disturbances"]["leader_step"].update(axes="xq"), "disturbances.leader_step.axes", "x, y, z"),
-    (lambda d: d.update(gains={"position": {"ks": [4, -1, 12]}}), "gains.position.ks", "> 0"),
-    (lambda d: d.update(gains={"position": {"lambda": [0.2, 2, 2]}}), "gains.position.lambda", "> 0.5"),
-    (lambda d: d.update(gains="fast"), "gains", "profile name"),
-    (lambda d: d["formation"].update(count=0), "formation.count", ">= 1"),
-])
+@pytest.mark.parametrize(
+    ("edit", "key", "expected"),
+    [
+        (lambda d: d.update(colour="red"), "colour", "unknown key"),
+        (lambda d: d["rates"].update(outer_hz=-5), "rates.outer_hz", "> 0"),
+        (lambda d: d["rates"].update(outer_hz=300), "rates.outer_hz", "divides plant_hz"),
+        (lambda d: d.update(controller="lqr"), "controller", "one of rise, pd"),
+        (lambda d: d["limits"].update(max_tilt_deg=120), "limits.max_tilt_deg", "(0, 90]"),
+        (lambda d: d["airframe"].update(mass_kg="heavy"), "airframe.mass_kg", "finite number"),
+        (lambda d: d["airframe"].update(inertia_kg_m2=[1, 2]), "airframe.inertia_kg_m2", "list of 3"),
+        (
+            lambda d: d["disturbances"]["leader_step"].update(axes="xq"),
+            "disturbances.leader_step.axes",
+            "x, y, z",
+        ),
+        (lambda d: d.update(gains={"position": {"ks": [4, -1, 12]}}), "gains.position.ks", "> 0"),
+        (lambda d: d.update(gains={"position": {"lambda": [0.2, 2, 2]}}), "gains.position.lambda", "> 0.5"),
+        (lambda d: d.update(gains="fast"), "gains", "profile name"),
+        (lambda d: d["formation"].update(count=0), "formation.count", ">= 1"),
+    ],
+)
 def test_mistakes_name_the_key(edit, key: str, expected: str) -> None:
     data = _paper()
     edit(data)

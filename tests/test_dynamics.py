@@ -10,8 +10,16 @@ from sitl_mock.dynamics import GRAVITY, Airframe, mix, plant_params, rk4_quad, t
 
 def _no_loads(n: int, **kw) -> Loads:
     z = np.zeros((n, 3))
-    base = dict(step_time=50.0, step_amp=z, torque_phase=20.0, torque_amp=z,
-                pulse_centers=np.array([10.0, 60.0]), pulse_width=0.1, pulse_amp=z, wind=z)
+    base = dict(
+        step_time=50.0,
+        step_amp=z,
+        torque_phase=20.0,
+        torque_amp=z,
+        pulse_centers=np.array([10.0, 60.0]),
+        pulse_width=0.1,
+        pulse_amp=z,
+        wind=z,
+    )
     base.update(kw)
     return Loads(**base)
 
@@ -84,7 +92,7 @@ def test_mixer_raises_thrust_to_make_torque_at_idle() -> None:
 
 
 def test_reversible_rotors_make_torque_without_thrust() -> None:
-    u, tau, sat = mix(np.array([0.0]), np.array([[0.4, 0.2, 0.1]]), _params(1, reversible=True))
+    u, tau, _sat = mix(np.array([0.0]), np.array([[0.4, 0.2, 0.1]]), _params(1, reversible=True))
     assert u[0] == pytest.approx(0.0, abs=1e-12)
     assert tau[0] == pytest.approx([0.4, 0.2, 0.1])
 

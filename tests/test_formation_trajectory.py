@@ -16,11 +16,18 @@ def test_hexagon_is_eq65() -> None:
 
 def test_initial_positions_are_eq66() -> None:
     slots = slot_positions(RotatingPolygon(), np.zeros(3), 0.0)
+
     def s(a: float) -> float:
         return 6 * np.sin(a)
 
-    expected = [[s(np.pi / 3), 3, 0], [s(2 * np.pi / 3), -3, 0], [0, -6, 0],
-                [s(4 * np.pi / 3), -3, 0], [s(5 * np.pi / 3), 3, 0], [0, 6, 0]]
+    expected = [
+        [s(np.pi / 3), 3, 0],
+        [s(2 * np.pi / 3), -3, 0],
+        [0, -6, 0],
+        [s(4 * np.pi / 3), -3, 0],
+        [s(5 * np.pi / 3), 3, 0],
+        [0, 6, 0],
+    ]
     assert slots == pytest.approx(np.array(expected), abs=1e-12)
 
 
@@ -37,8 +44,9 @@ def _check_derivatives(ref) -> None:
     assert r.acc == pytest.approx((rp.vel - rm.vel) / (2 * h), abs=1e-4)
 
 
-@pytest.mark.parametrize("ref", [Line(), Circle(), Figure8(),
-                                 Waypoints(((0, 0, 0), (1, 2, 3), (4, 0, 2)), (1.0, 6.0, 15.0))])
+@pytest.mark.parametrize(
+    "ref", [Line(), Circle(), Figure8(), Waypoints(((0, 0, 0), (1, 2, 3), (4, 0, 2)), (1.0, 6.0, 15.0))]
+)
 def test_reference_derivatives(ref) -> None:
     _check_derivatives(ref)
 

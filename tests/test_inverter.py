@@ -59,7 +59,7 @@ def test_thrust_pointing_down_goes_to_the_apex_then_the_floor() -> None:
 
 
 def test_ninety_degrees_is_the_half_space() -> None:
-    v, flags = _lim([1.0, 0.0, -1.0], 90)
+    v, _flags = _lim([1.0, 0.0, -1.0], 90)
     assert v == pytest.approx([1.0, 0.0, 0.0], abs=1e-12)
     eta, _ = invert(v[None, :], np.zeros(1))
     assert eta[0, 1] == pytest.approx(np.pi / 2)

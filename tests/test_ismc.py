@@ -41,6 +41,7 @@ def test_adaptive_term_learns_a_constant_disturbance() -> None:
 
 
 def test_pd_by_hand() -> None:
-    out = pd_step(np.array([[1.0, 2.0, 3.0]]), np.array([[0.5, 0.5, 0.5]]),
-                  PAPER.pd_position.kp, PAPER.pd_position.kd)
+    out = pd_step(
+        np.array([[1.0, 2.0, 3.0]]), np.array([[0.5, 0.5, 0.5]]), PAPER.pd_position.kp, PAPER.pd_position.kd
+    )
     assert out[0] == pytest.approx([14 + 2.5, 28 + 2.5, 24 + 1.5])

@@ -27,8 +27,18 @@ def _modules(folder: str) -> dict[str, set[str]]:
 
 
 def test_control_imports_only_numpy_and_itself() -> None:
-    allowed = ("numpy", "quadlink.control", "numba", "__future__", "dataclasses", "typing",
-               "collections", "os", "hashlib", "pathlib")
+    allowed = (
+        "numpy",
+        "quadlink.control",
+        "numba",
+        "__future__",
+        "dataclasses",
+        "typing",
+        "collections",
+        "os",
+        "hashlib",
+        "pathlib",
+    )
     for mod, names in _modules("quadlink/control").items():
         bad = [n for n in names if not n.startswith(allowed)]
         assert not bad, f"{mod} imports {bad}"

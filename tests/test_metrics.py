@@ -31,8 +31,16 @@ def test_events_split_at_the_next_event() -> None:
 def test_vehicle_metrics_shape() -> None:
     t = np.arange(0.0, 20.0, 0.01)
     err = np.column_stack([np.full_like(t, 0.002), np.zeros_like(t), -np.full_like(t, 0.001)])
-    m = vehicle_metrics(t, err, "leader", [5.0], steady_window_s=10.0, settle_threshold_m=0.01,
-                        tilt=np.full_like(t, 0.1), att_err=np.zeros((t.size, 3)))
+    m = vehicle_metrics(
+        t,
+        err,
+        "leader",
+        [5.0],
+        steady_window_s=10.0,
+        settle_threshold_m=0.01,
+        tilt=np.full_like(t, 0.1),
+        att_err=np.zeros((t.size, 3)),
+    )
     assert m["steady_mean_abs_m"] == pytest.approx([0.002, 0.0, 0.001])
     assert m["steady_mean_norm_m"] == pytest.approx(np.hypot(0.002, 0.001))
     assert m["rms_m"] == pytest.approx([0.002, 0.0, 0.001])

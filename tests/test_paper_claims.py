@@ -104,3 +104,35 @@ def test_divergence_is_reported_with_what_was_recorded() -> None:
     assert m["diverged"] is True
     assert "leader diverged at t =" in m["diverged_reason"]
     assert m["duration_s"] == pytest.approx(m["diverged_at_s"], abs=0.01)
+
+
+def test_sampled_attitude_rise_needs_2khz_for_a_lighter_vehicle() -> None:
+    """DESIGN.md s6, measured: 30 % lighter (inertia x0.7) diverges at 1 kHz, flies at 2 kHz,
+    and the pre-flight ratio check says so before the run."""
+    from quadlink.config import Rates
+    from quadlink.sim.runner import attitude_rate_warnings
+
+    base = load_scenario(PAPER, followers="quadrotor")
+    light = replace(
+        base, duration_s=20.0, disturbances=replace(base.disturbances, mass_scale=0.7, inertia_scale=0.7)
+    )
+    assert attitude_rate_warnings(base) == []
+    assert any("roll at 1000 Hz" in w for w in attitude_rate_warnings(light))
+    assert simulate(light).diverged
+    fast = replace(light, rates=Rates(1000.0, 2000.0, 2000.0))
+    assert attitude_rate_warnings(fast) == []
+    assert not simulate(fast).diverged
+
+
+def test_wind_mass_error_and_horizontal_gust() -> None:
+    """Scenario options act: a 30 % heavier fleet in a 2 m/s wind still holds the paper's
+    steady state; a gust confined to x and y leaves the followers' z untouched."""
+    base = load_scenario(PAPER)
+    d = replace(base.disturbances, mass_scale=1.3, wind_enu_m_s=(2.0, -1.0, 0.0), pulse_axes=(1.0, 1.0, 0.0))
+    m = metrics_document(simulate(replace(base, disturbances=d)))
+    assert not m["diverged"]
+    assert max(m["vehicles"]["leader"]["steady_mean_abs_m"]) <= 1e-3
+    for v in _followers(m):
+        e = _event(v, 10.0)
+        assert e["peak_abs_m"][2] < 0.1 * e["peak_abs_m"][0]
+        assert 0.01 <= e["peak_norm_m"] <= 0.1

@@ -48,7 +48,7 @@ try:
     from numba import njit as _njit
 
     if not os.environ.get("NUMBA_CACHE_DIR"):
-        numba.config.CACHE_DIR = _cache_dir()
+        setattr(numba.config, "CACHE_DIR", _cache_dir())  # noqa: B010 (not in its stubs)
 except ImportError:  # pragma: no cover - exercised only without numba
     _njit = None
 

@@ -71,6 +71,17 @@ def attitude_pd(
     return pd_step(e1, e1_dot, kp, kd)
 
 
+def sampled_gain_ratio(ks: Array, inertia: Array, rate_hz: float) -> Array:
+    """(Ks + 1) dt / J per axis: the attitude RISE's rate feedback, sampled and held.
+
+    Sampled at dt, the rate loop multiplies the rate error by 1 - (Ks + 1) dt / J each tick,
+    so it is unstable once this ratio exceeds 2 (DESIGN.md s6: the paper's vehicle at 1 kHz
+    is at 1.47; one 30 % lighter, at 2.1, diverges). This is a pre-flight check on the loop
+    rate, not part of the law: the law itself never sees J.
+    """
+    return (np.asarray(ks) + 1.0) / (rate_hz * np.asarray(inertia))
+
+
 class AttitudeRise:
     """Stateful inner loop for ``n`` vehicles (the companion loop's core)."""
 
@@ -105,10 +116,24 @@ class AttitudeRise:
             dt = t - self._t_prev
         self._t_prev = t
         g = self.gains
-        res = np.zeros((self.n, 3)) if residual is None else np.ascontiguousarray(
-            residual, dtype=np.float64
-        ).reshape(self.n, 3)
+        res = (
+            np.zeros((self.n, 3))
+            if residual is None
+            else np.ascontiguousarray(residual, dtype=np.float64).reshape(self.n, 3)
+        )
         return attitude_rise(
-            self.integral, self.e2_0, self.x1, self.x2, eta_d, eta, eta_dot, dt,
-            self.td_r, g.lam, g.sigma, g.ks, g.beta, res,
+            self.integral,
+            self.e2_0,
+            self.x1,
+            self.x2,
+            eta_d,
+            eta,
+            eta_dot,
+            dt,
+            self.td_r,
+            g.lam,
+            g.sigma,
+            g.ks,
+            g.beta,
+            res,
         )

@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._kernel import kernel
-from .inverter import invert, limit_thrust_vector
+from .inverter import Bound, invert, limit_thrust_vector
 from .ismc import ismc_step
 
 Array = NDArray[np.float64]
@@ -73,8 +73,8 @@ def follower_ismc_outer(
     c: Array,
     eps: Array,
     tilt_max: float,
-    u_min: float,
-    u_max: float,
+    u_min: Bound,
+    u_max: Bound,
 ) -> tuple[Array, Array, Array, Array, Array]:
     """ISMC (Eq. 60) for quadrotor followers, then the limited inverter.
 

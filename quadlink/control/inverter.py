@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 from ._kernel import kernel
 
 Array = NDArray[np.float64]
+Bound = float | Array  # a thrust bound [N]: one for all vehicles, or one each (n,)
 
 TILT_LIMITED = 1
 THRUST_LIMITED = 2
@@ -25,9 +26,7 @@ NO_TILT_LIMIT = np.pi
 
 
 @kernel
-def limit_thrust_vector(
-    v: Array, tilt_max: float, u_min: float, u_max: float
-) -> tuple[Array, Array]:
+def limit_thrust_vector(v: Array, tilt_max: float, u_min: Bound, u_max: Bound) -> tuple[Array, Array]:
     """Project v (n, 3) into the flyable set; returns (v_limited (n, 3), flags (n,)).
 
     tilt_max = pi/2 is the half-space v_z >= 0: any tilt, but never thrust pointing down (the

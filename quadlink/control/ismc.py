@@ -72,17 +72,17 @@ class Ismc:
         self.p_hat[:] = 0.0
         self._t_prev = None
 
-    def update(
-        self, t: float, e: Array, e_dot: Array, residual: Array | None = None
-    ) -> Array:
+    def update(self, t: float, e: Array, e_dot: Array, residual: Array | None = None) -> Array:
         dt = 0.0 if self._t_prev is None else t - self._t_prev
         if dt < 0.0:
             raise ValueError(f"ISMC time went backwards: {self._t_prev} -> {t}")
         self._t_prev = t
         e = np.ascontiguousarray(e, dtype=np.float64).reshape(self.n, 3)
         e_dot = np.ascontiguousarray(e_dot, dtype=np.float64).reshape(self.n, 3)
-        res = np.zeros((self.n, 3)) if residual is None else np.ascontiguousarray(
-            residual, dtype=np.float64
-        ).reshape(self.n, 3)
+        res = (
+            np.zeros((self.n, 3))
+            if residual is None
+            else np.ascontiguousarray(residual, dtype=np.float64).reshape(self.n, 3)
+        )
         g = self.gains
         return ismc_step(self.p_hat, e, e_dot, dt, g.mu, g.k, g.c, g.eps, res)

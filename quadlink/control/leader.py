@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ._kernel import kernel
-from .inverter import invert, limit_thrust_vector
+from .inverter import Bound, invert, limit_thrust_vector
 from .pd import pd_step
 from .rise import RiseGains, rise_step
 
@@ -45,8 +45,8 @@ def leader_rise_outer(
     ks: Array,
     beta: Array,
     tilt_max: float,
-    u_min: float,
-    u_max: float,
+    u_min: Bound,
+    u_max: Bound,
 ) -> tuple[Array, Array, Array, Array]:
     """RISE position law (Eq. 26) then the limited inverter (Eq. 11).
 
@@ -69,8 +69,8 @@ def leader_pd_outer(
     kp: Array,
     kd: Array,
     tilt_max: float,
-    u_min: float,
-    u_max: float,
+    u_min: Bound,
+    u_max: Bound,
 ) -> tuple[Array, Array, Array, Array]:
     """The Section 5 baseline: v = Kp e + Kd de/dt + m g e3 (weight_n (n,) is m g [N])."""
     v = pd_step(e1, e1_dot, kp, kd)
@@ -97,9 +97,7 @@ class LeaderRise:
         self.residual[:] = 0.0
         self._t_prev = None
 
-    def update(
-        self, t: float, e1: Array, e1_dot: Array, yaw_d: Array
-    ) -> tuple[Array, Array, Array, Array]:
+    def update(self, t: float, e1: Array, e1_dot: Array, yaw_d: Array) -> tuple[Array, Array, Array, Array]:
         """See ``leader_rise_outer``; the first call after reset() fixes e2(0)."""
         e1 = np.ascontiguousarray(e1, dtype=np.float64).reshape(self.n, 3)
         e1_dot = np.ascontiguousarray(e1_dot, dtype=np.float64).reshape(self.n, 3)
@@ -111,7 +109,18 @@ class LeaderRise:
         self._t_prev = t
         g, lim = self.gains, self.limits
         return leader_rise_outer(
-            self.integral, self.e2_0, self.residual, e1, e1_dot,
-            np.ascontiguousarray(yaw_d, dtype=np.float64).reshape(self.n), dt,
-            g.lam, g.sigma, g.ks, g.beta, lim.tilt_max, lim.thrust_min, lim.thrust_max,
+            self.integral,
+            self.e2_0,
+            self.residual,
+            e1,
+            e1_dot,
+            np.ascontiguousarray(yaw_d, dtype=np.float64).reshape(self.n),
+            dt,
+            g.lam,
+            g.sigma,
+            g.ks,
+            g.beta,
+            lim.tilt_max,
+            lim.thrust_min,
+            lim.thrust_max,
         )

@@ -91,9 +91,7 @@ class Rise:
         self.e2_0[:] = 0.0
         self._t_prev = None
 
-    def update(
-        self, t: float, e1: Array, e1_dot: Array, residual: Array | None = None
-    ) -> Array:
+    def update(self, t: float, e1: Array, e1_dot: Array, residual: Array | None = None) -> Array:
         e1 = np.ascontiguousarray(e1, dtype=np.float64).reshape(self.n, 3)
         e1_dot = np.ascontiguousarray(e1_dot, dtype=np.float64).reshape(self.n, 3)
         if self._t_prev is None:
@@ -104,10 +102,10 @@ class Rise:
             if dt < 0.0:
                 raise ValueError(f"RISE time went backwards: {self._t_prev} -> {t}")
         self._t_prev = t
-        res = np.zeros((self.n, 3)) if residual is None else np.ascontiguousarray(
-            residual, dtype=np.float64
-        ).reshape(self.n, 3)
-        g = self.gains
-        return rise_step(
-            self.integral, self.e2_0, e1, e1_dot, dt, g.lam, g.sigma, g.ks, g.beta, res
+        res = (
+            np.zeros((self.n, 3))
+            if residual is None
+            else np.ascontiguousarray(residual, dtype=np.float64).reshape(self.n, 3)
         )
+        g = self.gains
+        return rise_step(self.integral, self.e2_0, e1, e1_dot, dt, g.lam, g.sigma, g.ks, g.beta, res)

@@ -170,12 +170,33 @@ def outer_tick(tick: int, dt: float, c: Control, tb: Tables, s: State) -> None:
         s.pos_e20[:, :] = e1_dot + c.lam * e1
     if c.controller == RISE:
         eta_d, u, v, fl = leader_rise_outer(
-            s.pos_int, s.pos_e20, s.pos_res, e1, e1_dot, yaw, dt, c.lam, c.sigma, c.ks1,
-            c.beta1, c.tilt_max, c.thrust_min[:nL], c.thrust_max[:nL])
+            s.pos_int,
+            s.pos_e20,
+            s.pos_res,
+            e1,
+            e1_dot,
+            yaw,
+            dt,
+            c.lam,
+            c.sigma,
+            c.ks1,
+            c.beta1,
+            c.tilt_max,
+            c.thrust_min[:nL],
+            c.thrust_max[:nL],
+        )
     else:
         eta_d, u, v, fl = leader_pd_outer(
-            e1, e1_dot, yaw, c.hover_thrust[:nL], c.kp_pos, c.kd_pos, c.tilt_max,
-            c.thrust_min[:nL], c.thrust_max[:nL])
+            e1,
+            e1_dot,
+            yaw,
+            c.hover_thrust[:nL],
+            c.kp_pos,
+            c.kd_pos,
+            c.tilt_max,
+            c.thrust_min[:nL],
+            c.thrust_max[:nL],
+        )
     s.eta_d[:nL] = eta_d
     s.u_cmd[:nL] = u
     s.v_cmd[:nL] = v
@@ -195,8 +216,21 @@ def outer_tick(tick: int, dt: float, c: Control, tb: Tables, s: State) -> None:
         return
     if c.controller == RISE:
         eta_f, u_f, a, v_f, fl_f = follower_ismc_outer(
-            s.p_hat, s.form_res, e, e_dot, yaw_f, hover, dt, c.mu, c.k, c.c, c.eps,
-            c.tilt_max, c.thrust_min[nL:], c.thrust_max[nL:])
+            s.p_hat,
+            s.form_res,
+            e,
+            e_dot,
+            yaw_f,
+            hover,
+            dt,
+            c.mu,
+            c.k,
+            c.c,
+            c.eps,
+            c.tilt_max,
+            c.thrust_min[nL:],
+            c.thrust_max[nL:],
+        )
     else:
         a = pd_step(e, e_dot, c.kp_form, c.kd_form)
         v_f = accel_to_thrust_vector(a, hover)
@@ -221,11 +255,25 @@ def inner_tick(first: bool, dt: float, c: Control, s: State) -> None:
         s.att_e20[:nq] = -eta_dot + c.gamma * wrap_pi(s.eta_d[:nq] - eta)
     if c.controller == RISE:
         tau = attitude_rise(
-            s.att_int[:nq], s.att_e20[:nq], s.td_x1[:nq], s.td_x2[:nq], s.eta_d[:nq], eta,
-            eta_dot, dt, c.td_r, c.gamma, c.delta, c.ks2, c.beta2, s.att_res[:nq])
+            s.att_int[:nq],
+            s.att_e20[:nq],
+            s.td_x1[:nq],
+            s.td_x2[:nq],
+            s.eta_d[:nq],
+            eta,
+            eta_dot,
+            dt,
+            c.td_r,
+            c.gamma,
+            c.delta,
+            c.ks2,
+            c.beta2,
+            s.att_res[:nq],
+        )
     else:
-        tau = attitude_pd(s.td_x1[:nq], s.td_x2[:nq], s.eta_d[:nq], eta, eta_dot, dt, c.td_r,
-                          c.kp_att, c.kd_att)
+        tau = attitude_pd(
+            s.td_x1[:nq], s.td_x2[:nq], s.eta_d[:nq], eta, eta_dot, dt, c.td_r, c.kp_att, c.kd_att
+        )
     s.tau_cmd[:nq] = tau
 
 

@@ -29,7 +29,10 @@ def metrics_document(result: SimResult) -> dict[str, Any]:
     vehicles: dict[str, Any] = {}
     for i, (name, role) in enumerate(zip(result.names, result.roles, strict=True)):
         vehicles[name] = vehicle_metrics(
-            result.t, result.err[:, i], role, events,
+            result.t,
+            result.err[:, i],
+            role,
+            events,
             steady_window_s=s.metrics.steady_window_s,
             settle_threshold_m=s.metrics.settle_threshold_m,
             tilt=tilt_of(result, i),

@@ -6,16 +6,17 @@ controllers meet sitl_mock's plant (DESIGN.md s2). Nothing on the flight path im
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from typing import TextIO
 
 import numpy as np
 from numpy.typing import NDArray
 
 from quadlink.config import Scenario
+from quadlink.control.attitude import sampled_gain_ratio
 from sitl_mock.disturbances import Loads
 from sitl_mock.dynamics import GRAVITY, Airframe, PlantParams, plant_params
 
@@ -61,8 +62,17 @@ class SimResult:
 
 def _airframe(s: Scenario) -> Airframe:
     a = s.airframe
-    return Airframe(a.mass_kg, a.inertia_kg_m2, a.drag_linear_n_s_m, a.drag_angular_n_m_s,
-                    a.arm_m, a.torque_coeff, a.thrust_coeff, a.rotor_speed_max_rad_s, a.rotors_reversible)
+    return Airframe(
+        a.mass_kg,
+        a.inertia_kg_m2,
+        a.drag_linear_n_s_m,
+        a.drag_angular_n_m_s,
+        a.arm_m,
+        a.torque_coeff,
+        a.thrust_coeff,
+        a.rotor_speed_max_rad_s,
+        a.rotors_reversible,
+    )
 
 
 def _loads(s: Scenario, rows: Sequence[str], scale: Array, wind: Array) -> Loads:
@@ -90,9 +100,14 @@ def _subset(p: PlantParams, rows: slice) -> PlantParams:
     return PlantParams(*(np.ascontiguousarray(a[rows]) for a in p))
 
 
-def _empty_loads(template: Loads) -> Loads:
-    return Loads(template.step_time, np.zeros((0, 3)), template.torque_phase, np.zeros((0, 3)),
-                 template.pulse_centers, template.pulse_width, np.zeros((0, 3)), np.zeros((0, 3)))
+def _rows(d: Loads, rows: slice) -> Loads:
+    """The loads of a subset of the vehicles."""
+    return d._replace(
+        step_amp=np.ascontiguousarray(d.step_amp[rows]),
+        torque_amp=np.ascontiguousarray(d.torque_amp[rows]),
+        pulse_amp=np.ascontiguousarray(d.pulse_amp[rows]),
+        wind=np.ascontiguousarray(d.wind[rows]),
+    )
 
 
 class _Fleet:
@@ -104,31 +119,34 @@ class _Fleet:
         nL1, nF1 = len(leaders), len(followers)
         tag = (lambda c: f"#{c}") if copies > 1 else (lambda c: "")
         self.names = [v.name + tag(c) for c in range(copies) for v in leaders] + [
-            v.name + tag(c) for c in range(copies) for v in followers]
+            v.name + tag(c) for c in range(copies) for v in followers
+        ]
         self.roles = ["leader"] * (nL1 * copies) + ["follower"] * (nF1 * copies)
         nL, nF = nL1 * copies, nF1 * copies
         n = nL + nF
         point_mass = s.followers_model == "point-mass"
         self.n_quads = nL if point_mass else n
-        var_of_row = np.array([i for i in range(copies) for _ in range(nL1)] +
-                              [i for i in range(copies) for _ in range(nF1)])
+        var_of_row = np.array(
+            [i for i in range(copies) for _ in range(nL1)] + [i for i in range(copies) for _ in range(nF1)]
+        )
         mass_scale = np.array([variations[i].mass_scale for i in var_of_row]) * s.disturbances.mass_scale
         inertia_scale = mass_scale / s.disturbances.mass_scale * s.disturbances.inertia_scale
         af = _airframe(s)
         full = plant_params([af] * n, mass_scale, inertia_scale)
         self.plant = _subset(full, slice(0, self.n_quads))
         dist_scale = np.array([variations[i].disturbance_scale for i in var_of_row])
-        wind = np.array([variations[i].wind_enu_m_s for i in var_of_row]) + np.asarray(s.disturbances.wind_enu_m_s)
+        wind = np.array([variations[i].wind_enu_m_s for i in var_of_row]) + np.asarray(
+            s.disturbances.wind_enu_m_s
+        )
         loads = _loads(s, self.roles, dist_scale, wind)
-        self.loads_quad = Loads(*(a[: self.n_quads] if isinstance(a, np.ndarray) and a.ndim == 2 else a
-                                  for a in loads))
-        self.loads_point = (_empty_loads(loads) if not point_mass else
-                            Loads(*(a[self.n_quads:] if isinstance(a, np.ndarray) and a.ndim == 2 else a
-                                    for a in loads)))
+        self.loads_quad = _rows(loads, slice(0, self.n_quads))
+        self.loads_point = _rows(loads, slice(self.n_quads, n))
         # The hover calibration is the vehicle's true weight: a calibrated hover throttle.
         weight = full.mass * GRAVITY
         self.weight = weight
-        spawn = np.array([v.spawn_enu_m for v in leaders] * copies + [v.spawn_enu_m for v in followers] * copies)
+        spawn = np.array(
+            [v.spawn_enu_m for v in leaders] * copies + [v.spawn_enu_m for v in followers] * copies
+        )
         self.x0 = np.zeros((n, 12))
         self.x0[:, 0:3] = spawn
         self.x0[:, 8] = float(s.reference(np.array([0.0])).yaw[0])
@@ -142,27 +160,50 @@ def _control(s: Scenario, f: _Fleet) -> engine.Control:
     g = s.gains
     lim = s.limits
     return engine.Control(
-        n_leaders=f.nL, n_quads=f.n_quads, controller=engine.RISE if s.controller == "rise" else engine.PD,
-        lam=g.position.lam, sigma=g.position.sigma, ks1=g.position.ks, beta1=g.position.beta,
-        gamma=g.attitude.lam, delta=g.attitude.sigma, ks2=g.attitude.ks, beta2=g.attitude.beta,
-        mu=g.formation.mu, k=g.formation.k, c=g.formation.c, eps=g.formation.eps, td_r=g.td_r,
-        kp_pos=g.pd_position.kp, kd_pos=g.pd_position.kd, kp_att=g.pd_attitude.kp,
-        kd_att=g.pd_attitude.kd, kp_form=g.pd_formation.kp, kd_form=g.pd_formation.kd,
+        n_leaders=f.nL,
+        n_quads=f.n_quads,
+        controller=engine.RISE if s.controller == "rise" else engine.PD,
+        lam=g.position.lam,
+        sigma=g.position.sigma,
+        ks1=g.position.ks,
+        beta1=g.position.beta,
+        gamma=g.attitude.lam,
+        delta=g.attitude.sigma,
+        ks2=g.attitude.ks,
+        beta2=g.attitude.beta,
+        mu=g.formation.mu,
+        k=g.formation.k,
+        c=g.formation.c,
+        eps=g.formation.eps,
+        td_r=g.td_r,
+        kp_pos=g.pd_position.kp,
+        kd_pos=g.pd_position.kd,
+        kp_att=g.pd_attitude.kp,
+        kd_att=g.pd_attitude.kd,
+        kp_form=g.pd_formation.kp,
+        kd_form=g.pd_formation.kd,
         tilt_max=float(lim.max_tilt_rad),
-        thrust_min=f.weight * lim.thrust_min_weight, thrust_max=f.weight * lim.thrust_max_weight,
-        hover_thrust=f.weight.copy(), leader_of=f.leader_of, ref_of=f.ref_of, offset_of=f.offset_of,
+        thrust_min=f.weight * lim.thrust_min_weight,
+        thrust_max=f.weight * lim.thrust_max_weight,
+        hover_thrust=f.weight.copy(),
+        leader_of=f.leader_of,
+        ref_of=f.ref_of,
+        offset_of=f.offset_of,
         diverge_error=s.metrics.diverge_error_m,
     )
 
 
 def _tables(s: Scenario, n_ticks: int, outer_dt: float) -> engine.Tables:
-    t = np.arange(n_ticks) * outer_dt
+    t = np.arange(n_ticks, dtype=np.float64) * outer_dt
     ref = s.reference(t)
     off, off_rate = s.formation.offsets(t)
     return engine.Tables(
-        ref_pos=np.ascontiguousarray(ref.pos[:, None, :]), ref_vel=np.ascontiguousarray(ref.vel[:, None, :]),
-        ref_yaw=np.ascontiguousarray(ref.yaw[:, None]), ref_yaw_rate=np.ascontiguousarray(ref.yaw_rate[:, None]),
-        offset=np.ascontiguousarray(off), offset_rate=np.ascontiguousarray(off_rate),
+        ref_pos=np.ascontiguousarray(ref.pos[:, None, :]),
+        ref_vel=np.ascontiguousarray(ref.vel[:, None, :]),
+        ref_yaw=np.ascontiguousarray(ref.yaw[:, None]),
+        ref_yaw_rate=np.ascontiguousarray(ref.yaw_rate[:, None]),
+        offset=np.ascontiguousarray(off),
+        offset_rate=np.ascontiguousarray(off_rate),
     )
 
 
@@ -170,21 +211,62 @@ def _state(f: _Fleet) -> engine.State:
     n, nL, nF = f.n, f.nL, f.nF
     z = np.zeros
     return engine.State(
-        x=f.x0.copy(), pos_int=z((nL, 3)), pos_e20=z((nL, 3)), pos_res=z((nL, 3)),
-        p_hat=z((nF, 3)), form_res=z((nF, 3)), att_int=z((n, 3)), att_e20=z((n, 3)), att_res=z((n, 3)),
-        td_x1=z((n, 3)), td_x2=z((n, 3)), eta_d=z((n, 3)), u_cmd=z(n), tau_cmd=z((n, 3)),
-        v_cmd=z((n, 3)), a_cmd=z((nF, 3)), flags=z(n), err=z((n, 3)),
+        x=f.x0.copy(),
+        pos_int=z((nL, 3)),
+        pos_e20=z((nL, 3)),
+        pos_res=z((nL, 3)),
+        p_hat=z((nF, 3)),
+        form_res=z((nF, 3)),
+        att_int=z((n, 3)),
+        att_e20=z((n, 3)),
+        att_res=z((n, 3)),
+        td_x1=z((n, 3)),
+        td_x2=z((n, 3)),
+        eta_d=z((n, 3)),
+        u_cmd=z(n),
+        tau_cmd=z((n, 3)),
+        v_cmd=z((n, 3)),
+        a_cmd=z((nF, 3)),
+        flags=z(n),
+        err=z((n, 3)),
     )
 
 
 def _record(m: int, n: int) -> engine.Record:
     z = np.zeros
-    return engine.Record(t=z(m), x=z((m, n, 12)), err=z((m, n, 3)), att_err=z((m, n, 3)),
-                         eta_d=z((m, n, 3)), u=z((m, n)), tau=z((m, n, 3)), v=z((m, n, 3)), flags=z((m, n)))
+    return engine.Record(
+        t=z(m),
+        x=z((m, n, 12)),
+        err=z((m, n, 3)),
+        att_err=z((m, n, 3)),
+        eta_d=z((m, n, 3)),
+        u=z((m, n)),
+        tau=z((m, n, 3)),
+        v=z((m, n, 3)),
+        flags=z((m, n)),
+    )
+
+
+def attitude_rate_warnings(s: Scenario) -> list[str]:
+    """Axes on which the sampled attitude RISE is unstable at the configured rate."""
+    ratio = sampled_gain_ratio(
+        s.gains.attitude.ks,
+        np.asarray(s.airframe.inertia_kg_m2) * s.disturbances.inertia_scale,
+        s.rates.attitude_hz,
+    )
+    out = []
+    for axis, r in zip(("roll", "pitch", "yaw"), ratio, strict=True):
+        if r > 2.0:
+            need = s.rates.attitude_hz * r / 2.0
+            out.append(
+                f"attitude loop unstable on {axis} at {s.rates.attitude_hz:g} Hz: (Ks2 + 1) dt / J = "
+                f"{r:.2f} > 2; it needs more than {need:.0f} Hz"
+            )
+    return out
 
 
 def steps_per(rate_hz: float, plant_hz: float) -> int:
-    return max(1, int(round(plant_hz / rate_hz)))
+    return max(1, round(plant_hz / rate_hz))
 
 
 def simulate(
@@ -202,8 +284,8 @@ def simulate(
     outer_every = steps_per(s.rates.outer_hz, s.rates.plant_hz)
     inner_every = steps_per(s.rates.attitude_hz, s.rates.plant_hz)
     rec_hz = min(record_hz or s.record_hz, s.rates.outer_hz)
-    rec_every = outer_every * max(1, int(round(s.rates.outer_hz / rec_hz)))
-    n_steps = int(round(s.duration_s / h))
+    rec_every = outer_every * max(1, round(s.rates.outer_hz / rec_hz))
+    n_steps = round(s.duration_s / h)
     n_rec = n_steps // rec_every + 1
     tables = _tables(s, n_steps // outer_every + 2, h * outer_every)
     ctl = _control(s, fleet)
@@ -211,18 +293,45 @@ def simulate(
     rec = _record(n_rec, fleet.n)
     n_total = n_steps + 1  # one step past the end, so the final state is recorded too
     t0 = time.perf_counter()
-    engine.run_steps(0, 0, h, outer_every, inner_every, rec_every, ctl, tables, fleet.plant,
-                     fleet.loads_quad, fleet.loads_point, state, rec)
+    engine.run_steps(
+        0,
+        0,
+        h,
+        outer_every,
+        inner_every,
+        rec_every,
+        ctl,
+        tables,
+        fleet.plant,
+        fleet.loads_quad,
+        fleet.loads_point,
+        state,
+        rec,
+    )
     compile_s = time.perf_counter() - t0  # compiling, or loading the cached kernels
     status, k_stop, row = engine.OK, n_total, -1
-    chunk = max(rec_every, int(round(chunk_s / h)) // rec_every * rec_every)
+    chunk = max(rec_every, round(chunk_s / h) // rec_every * rec_every)
     wall0 = time.perf_counter()
+    if progress is not None:
+        progress(0.0, s.duration_s)
     k = 0
     while k < n_total:
         k_end = min(n_total, k + chunk)
         status, k_stop, row = engine.run_steps(
-            k, k_end, h, outer_every, inner_every, rec_every, ctl, tables, fleet.plant,
-            fleet.loads_quad, fleet.loads_point, state, rec)
+            k,
+            k_end,
+            h,
+            outer_every,
+            inner_every,
+            rec_every,
+            ctl,
+            tables,
+            fleet.plant,
+            fleet.loads_quad,
+            fleet.loads_point,
+            state,
+            rec,
+        )
         if progress is not None:
             progress(min(k_end * h, s.duration_s), s.duration_s)
         if status != engine.OK:
@@ -231,31 +340,54 @@ def simulate(
     wall = time.perf_counter() - wall0
     m = n_rec if status == engine.OK else min(n_rec, k_stop // rec_every + 1)
     result = SimResult(
-        scenario=s, names=fleet.names, roles=fleet.roles,
-        t=rec.t[:m].copy(), x=rec.x[:m].copy(), err=rec.err[:m].copy(), att_err=rec.att_err[:m].copy(),
-        eta_d=rec.eta_d[:m].copy(), u=rec.u[:m].copy(), tau=rec.tau[:m].copy(), v=rec.v[:m].copy(),
-        flags=rec.flags[:m].copy(), wall_s=wall, compile_s=compile_s,
+        scenario=s,
+        names=fleet.names,
+        roles=fleet.roles,
+        t=rec.t[:m].copy(),
+        x=rec.x[:m].copy(),
+        err=rec.err[:m].copy(),
+        att_err=rec.att_err[:m].copy(),
+        eta_d=rec.eta_d[:m].copy(),
+        u=rec.u[:m].copy(),
+        tau=rec.tau[:m].copy(),
+        v=rec.v[:m].copy(),
+        flags=rec.flags[:m].copy(),
+        wall_s=wall,
+        compile_s=compile_s,
         extras={"n_quads": fleet.n_quads},
     )
     if status != engine.OK:
         result.diverged = True
         result.diverged_at_s = k_stop * h
-        what = "a non-finite state" if status == engine.NOT_FINITE else (
-            f"an error above {s.metrics.diverge_error_m:g} m")
+        what = (
+            "a non-finite state"
+            if status == engine.NOT_FINITE
+            else (f"an error above {s.metrics.diverge_error_m:g} m")
+        )
         result.diverged_reason = f"{fleet.names[row]} diverged at t = {k_stop * h:.3f} s: {what}"
     return result
 
 
-def print_progress(stream=sys.stderr) -> Progress:  # type: ignore[no-untyped-def]
-    """A one-line progress display: simulated time, percentage and speed."""
-    start = time.perf_counter()
+def print_progress(stream: TextIO | None = None) -> Progress:
+    """Progress on stderr: a line rewritten in place on a terminal, a line per 10 % elsewhere
+    (logs and CI). The clock starts at the first report, after the kernels are loaded."""
+    out = stream if stream is not None else sys.stderr
+    tty = out.isatty()
+    start: list[float] = []
+    shown = [-1]
 
     def show(t_sim: float, total: float) -> None:
-        wall = time.perf_counter() - start
+        if not start:
+            start.append(time.perf_counter())
+            return
+        wall = max(time.perf_counter() - start[0], 1e-9)
         pct = 100.0 * t_sim / total if total > 0 else 100.0
-        speed = t_sim / wall if wall > 0 else math.inf
-        end = "\n" if t_sim >= total else ""
-        stream.write(f"\r  simulating {t_sim:7.1f} / {total:.1f} s  {pct:5.1f} %  {speed:6.1f}x real time{end}")
-        stream.flush()
+        line = f"  simulating {t_sim:7.1f} / {total:.1f} s  {pct:5.1f} %  {t_sim / wall:6.1f}x real time"
+        if tty:
+            out.write("\r" + line + ("\n" if t_sim >= total else ""))
+        elif int(pct // 10) > shown[0]:
+            shown[0] = int(pct // 10)
+            out.write(line + "\n")
+        out.flush()
 
     return show

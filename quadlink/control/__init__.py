@@ -6,6 +6,7 @@ Every law takes time steps from the caller and works on a batch of vehicles (fir
 from ._kernel import JIT_ENABLED, kernel
 from .attitude import AttitudeRise
 from .differentiator import TrackingDifferentiator
+from .follower import FollowerIsmc
 from .gains import PAPER, PROFILES, REAL_LINK, GainSet
 from .inverter import invert, limit_thrust_vector, thrust_vector
 from .ismc import Ismc, IsmcGains
@@ -19,6 +20,7 @@ __all__ = [
     "PROFILES",
     "REAL_LINK",
     "AttitudeRise",
+    "FollowerIsmc",
     "GainSet",
     "Ismc",
     "IsmcGains",

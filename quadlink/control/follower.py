@@ -12,7 +12,8 @@ from numpy.typing import NDArray
 
 from ._kernel import kernel
 from .inverter import Bound, invert, limit_thrust_vector
-from .ismc import ismc_step
+from .ismc import IsmcGains, ismc_step
+from .leader import Limits
 
 Array = NDArray[np.float64]
 
@@ -88,3 +89,48 @@ def follower_ismc_outer(
         residual[:, j] = (v[:, j] - v_lim[:, j]) * GRAVITY / hover_thrust_n
     eta_d, u = invert(v_lim, yaw_d)
     return eta_d, u, a, v, flags
+
+
+class FollowerIsmc:
+    """Stateful outer loop for ``n`` quadrotor followers: ISMC -> thrust vector -> limits ->
+    inverter, clocked by the caller's timestamps (the flight loop's per-tick API)."""
+
+    def __init__(self, gains: IsmcGains, limits: Limits, hover_thrust_n: Array, n: int = 1) -> None:
+        self.gains = gains
+        self.limits = limits
+        self.n = n
+        self.hover_thrust_n = np.ascontiguousarray(hover_thrust_n, dtype=np.float64).reshape(n)
+        self.p_hat = np.zeros((n, 3))
+        self.residual = np.zeros((n, 3))
+        self._t_prev: float | None = None
+
+    def reset(self) -> None:
+        self.p_hat[:] = 0.0
+        self.residual[:] = 0.0
+        self._t_prev = None
+
+    def update(
+        self, t: float, e: Array, e_dot: Array, yaw_d: Array
+    ) -> tuple[Array, Array, Array, Array, Array]:
+        """See ``follower_ismc_outer``: (eta_d, u [N], accel, v before limits, flags)."""
+        dt = 0.0 if self._t_prev is None else t - self._t_prev
+        if dt < 0.0:
+            raise ValueError(f"ISMC time went backwards: {self._t_prev} -> {t}")
+        self._t_prev = t
+        g, lim = self.gains, self.limits
+        return follower_ismc_outer(
+            self.p_hat,
+            self.residual,
+            np.ascontiguousarray(e, dtype=np.float64).reshape(self.n, 3),
+            np.ascontiguousarray(e_dot, dtype=np.float64).reshape(self.n, 3),
+            np.ascontiguousarray(yaw_d, dtype=np.float64).reshape(self.n),
+            self.hover_thrust_n,
+            dt,
+            g.mu,
+            g.k,
+            g.c,
+            g.eps,
+            lim.tilt_max,
+            lim.thrust_min,
+            lim.thrust_max,
+        )

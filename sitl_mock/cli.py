@@ -1,16 +1,133 @@
-"""``sitl-mock``: the MAVLink fleet's command line (the fleet itself is the next issue)."""
+"""``sitl-mock`` (or ``python -m sitl_mock``): run a simulated fleet until stopped."""
 
 from __future__ import annotations
 
+import argparse
+import signal
 import sys
+from typing import Any
+
+from quadlink.errors import QuadlinkError
+
+from .faults import FaultSpecError, parse_spec
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="sitl-mock",
+        description="Simulated PX4/ArduPilot quadrotors (the paper's model) speaking MAVLink 2 on "
+        "loopback, for MAVSDK, pymavlink, ground stations and quadlink.",
+    )
+    ap.add_argument(
+        "--vehicles", type=int, default=None, metavar="N", help="how many (default 1, or the scenario's)"
+    )
+    ap.add_argument("--personality", choices=("px4", "ardupilot"), default="px4")
+    ap.add_argument(
+        "--speedup", type=float, default=1.0, metavar="K", help="K times real time (free-running)"
+    )
+    ap.add_argument(
+        "--base-port",
+        type=int,
+        default=None,
+        metavar="P",
+        help="stands where 14540 (px4) or 5760 (ardupilot) stands; the other ports move with it",
+    )
+    ap.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
+    ap.add_argument("--signing-key", metavar="HEX", help="MAVLink 2 signing key, 64 hex digits")
+    ap.add_argument(
+        "--faults", metavar="SPEC", help="e.g. loss=0.1,delay=0.02,jitter=0.01 (see sitl_mock.faults)"
+    )
+    ap.add_argument(
+        "--scenario", metavar="FILE", help="spawn points, home, noise, faults, disturbances (YAML)"
+    )
+    ap.add_argument("--lockstep", action="store_true", help="advance only when every vehicle has answered")
+    ap.add_argument("--lockstep-hz", type=float, default=50.0, metavar="HZ", help="lockstep control period")
+    ap.add_argument(
+        "--companion", choices=("rise", "stock"), default=None, help="attitude loop each vehicle hosts"
+    )
+    ap.add_argument(
+        "--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds"
+    )
+    return ap
+
+
+def config_from_args(args: argparse.Namespace) -> Any:
+    from .scenario import load
+    from .server import FleetConfig
+
+    kw: dict[str, Any] = {}
+    if args.scenario:
+        kw = load(args.scenario, args.vehicles)
+    spec = args.faults if args.faults is not None else kw.pop("faults_spec", None)
+    kw.pop("faults_spec", None)
+    n = args.vehicles if args.vehicles is not None else kw.get("n", 1)
+    if n < 1 or n > 1000:
+        raise QuadlinkError(f"--vehicles: expected 1 to 1000, got {n}")
+    if "spawn_enu" in kw and len(kw["spawn_enu"]) != n:
+        raise QuadlinkError(f"--vehicles {n}: the scenario places {len(kw['spawn_enu'])} vehicles")
+    kw["n"] = n
+    if not args.speedup > 0:
+        raise QuadlinkError(f"--speedup: expected a factor > 0, got {args.speedup}")
+    key = None
+    if args.signing_key:
+        try:
+            key = bytes.fromhex(args.signing_key)
+        except ValueError:
+            raise QuadlinkError("--signing-key: expected 64 hexadecimal digits") from None
+        if len(key) != 32:
+            raise QuadlinkError(f"--signing-key: expected 32 bytes (64 hex digits), got {len(key)}")
+    faults = None
+    if spec:
+        try:
+            faults = parse_spec(spec, n)
+        except FaultSpecError as exc:
+            raise QuadlinkError(f"--faults: {exc}") from None
+    if args.companion:
+        kw["companion"] = args.companion
+    return FleetConfig(
+        personality=args.personality,
+        speedup=args.speedup,
+        base_port=args.base_port,
+        host=args.host,
+        signing_key=key,
+        faults=faults,
+        lockstep=args.lockstep,
+        lockstep_hz=args.lockstep_hz,
+        **kw,
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
-    sys.stderr.write(
-        "sitl-mock: the MAVLink-speaking fleet is not built yet; only its plant "
-        "(sitl_mock.dynamics) exists. Use `quadlink sim` for the in-process simulation.\n"
-    )
-    return 2
+    args = build_parser().parse_args(argv)
+    try:
+        cfg = config_from_args(args)
+        from .server import Fleet
+
+        fleet = Fleet(cfg)
+    except QuadlinkError as exc:
+        print(f"sitl-mock: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:
+        print(f"sitl-mock: error: cannot open the vehicles' ports: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    stopping: list[int] = []
+
+    def stop(signum: int, _frame: object) -> None:
+        stopping.append(signum)
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+    with fleet:
+        mode = "lockstep" if cfg.lockstep else f"{cfg.speedup:g}x real time"
+        print(
+            f"sitl-mock: {cfg.n} {cfg.personality} vehicle(s), {mode}, physics {cfg.physics_hz:g} Hz",
+            flush=True,
+        )
+        for line in fleet.endpoints():
+            print(line, flush=True)
+        fleet.run(lambda: bool(stopping), duration_s=args.duration)
+        print(f"sitl-mock: stopped at t = {fleet.t:.2f} s", flush=True)
+    return 0
 
 
 if __name__ == "__main__":

@@ -1,0 +1,298 @@
+"""Per-vehicle flight-mode machine with a PX4 and an ArduPilot personality.
+
+It decides, from commands and setpoint streams, what the vehicle's control mode is
+(``sitl_mock.vehicle``: IDLE, ATTITUDE, TORQUE, POSITION, CLIMB_RATE) and what it tracks. It
+knows nothing of sockets: the server hands it decoded messages and simulated time.
+
+Behaviour copied from the real autopilots (DESIGN.md s5, s8):
+- PX4 refuses OFFBOARD unless setpoints have been streaming (> 2 Hz for > 1 s); when they
+  stop for COM_OF_LOSS_T it runs COM_OBL_RC_ACT (hold or land).
+- ArduPilot GUIDED reads SET_ATTITUDE_TARGET thrust as a climb rate (0.5 = hold) unless
+  GUID_OPTIONS bit 3 is set; after GUID_TIMEOUT without setpoints it levels and holds.
+- The thrust curve hovers at MPC_THR_HOVER on PX4 (0.5); ArduPilot hovers near 0.36 while its
+  MOT_THST_HOVER parameter says 0.39, as the real ArduPilot SITL does.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+
+from . import frames
+from .vehicle import ATTITUDE, CLIMB_RATE, IDLE, POSITION, TORQUE
+
+# MAV_RESULT
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+
+GRAVITY = 9.81
+LAND_SPEED = 0.7  # m/s
+TAKEOFF_ALT = 2.5  # m, PX4's MIS_TAKEOFF_ALT
+
+
+@dataclass(frozen=True)
+class Mode:
+    name: str
+    custom_mode: int
+
+
+class Personality:
+    """What differs between autopilots: ids, mode numbers, parameters, thrust semantics."""
+
+    name = "px4"
+    autopilot = 12  # MAV_AUTOPILOT_PX4
+    true_hover = 0.5
+    modes: ClassVar[dict[str, int]] = {}
+    params: ClassVar[dict[str, float]] = {}
+    offboard = "OFFBOARD"
+    hold = "AUTO.LOITER"
+    land = "AUTO.LAND"
+    takeoff = "AUTO.TAKEOFF"
+
+    def mode_from_custom(self, custom_mode: int) -> str | None:
+        for name, value in self.modes.items():
+            if value == custom_mode:
+                return name
+        return None
+
+
+class PX4(Personality):
+    name = "px4"
+    autopilot = 12
+    true_hover = 0.5
+    # custom_mode = main << 16 | sub << 24
+    modes: ClassVar[dict[str, int]] = {
+        "MANUAL": 1 << 16,
+        "ALTCTL": 2 << 16,
+        "POSCTL": 3 << 16,
+        "AUTO.TAKEOFF": 4 << 16 | 2 << 24,
+        "AUTO.LOITER": 4 << 16 | 3 << 24,
+        "AUTO.RTL": 4 << 16 | 5 << 24,
+        "AUTO.LAND": 4 << 16 | 6 << 24,
+        "OFFBOARD": 6 << 16,
+        "STABILIZED": 7 << 16,
+    }
+    params: ClassVar[dict[str, float]] = {
+        "COM_OF_LOSS_T": 1.0,
+        "COM_OBL_RC_ACT": 0.0,  # 0 position hold ... 4 land, 5 hold
+        "MPC_THR_HOVER": 0.5,
+        "MIS_TAKEOFF_ALT": TAKEOFF_ALT,
+        "SYS_AUTOSTART": 10015.0,
+        "MAV_SYS_ID": 1.0,
+    }
+
+
+class ArduPilot(Personality):
+    name = "ardupilot"
+    autopilot = 3  # MAV_AUTOPILOT_ARDUPILOTMEGA
+    true_hover = 0.36
+    modes: ClassVar[dict[str, int]] = {
+        "STABILIZE": 0,
+        "ALT_HOLD": 2,
+        "AUTO": 3,
+        "GUIDED": 4,
+        "LOITER": 5,
+        "RTL": 6,
+        "LAND": 9,
+        "BRAKE": 17,
+        "GUIDED_NOGPS": 20,
+    }
+    params: ClassVar[dict[str, float]] = {
+        "GUID_OPTIONS": 0.0,
+        "GUID_TIMEOUT": 3.0,
+        "MOT_THST_HOVER": 0.39,
+        "PILOT_SPEED_UP": 2.5,
+        "WPNAV_SPEED_UP": 2.5,
+        "SYSID_THISMAV": 1.0,
+    }
+    offboard = "GUIDED"
+    hold = "LOITER"
+    land = "LAND"
+    takeoff = "GUIDED"
+
+
+PERSONALITIES: dict[str, type[Personality]] = {"px4": PX4, "ardupilot": ArduPilot}
+
+
+@dataclass
+class Setpoint:
+    kind: str  # "attitude", "position", "torque"
+    t: float  # simulated time it arrived
+    eta_enu_flu: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    thrust: float = 0.0  # normalized
+    pos_enu: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    torque: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    echo_ms: int = 0
+
+
+@dataclass
+class Autopilot:
+    """One vehicle's autopilot. ``row`` is its index in the fleet arrays."""
+
+    row: int
+    personality: Personality
+    spawn_enu: np.ndarray
+    weight_n: float
+    params: dict[str, float] = field(default_factory=dict)
+    armed: bool = False
+    mode: str = ""
+    stream: deque[float] = field(default_factory=lambda: deque(maxlen=64))
+    setpoint: Setpoint | None = None
+    statustext: list[tuple[int, str]] = field(default_factory=list)
+    failsafe: str = ""
+    _landed_since: float | None = None
+    _takeoff_alt: float = TAKEOFF_ALT
+
+    def __post_init__(self) -> None:
+        self.params = {**self.personality.params, **self.params}
+        self.mode = self.personality.hold if self.personality.name == "px4" else "STABILIZE"
+
+    # ------------------------------------------------------------------ what it reports
+    @property
+    def custom_mode(self) -> int:
+        return self.personality.modes[self.mode]
+
+    def say(self, severity: int, text: str) -> None:
+        self.statustext.append((severity, text[:50]))
+
+    # ------------------------------------------------------------------ inputs
+    def on_setpoint(self, sp: Setpoint) -> None:
+        self.setpoint = sp
+        self.stream.append(sp.t)
+
+    def streaming(self, t: float) -> bool:
+        """PX4's rule: setpoints for more than a second at more than 2 Hz, the last one fresh."""
+        recent = [x for x in self.stream if t - x <= 1.0]
+        return len(recent) >= 3 and t - recent[-1] < 0.5 and recent[-1] - recent[0] >= 0.5
+
+    def arm(self, on: bool, landed: bool, force: bool = False) -> int:
+        if on == self.armed:
+            return ACCEPTED
+        if on and not landed and not force:
+            return DENIED
+        self.armed = on
+        self._landed_since = None
+        self.say(6, "Armed" if on else "Disarmed")
+        return ACCEPTED
+
+    def set_mode(self, name: str, t: float, landed: bool) -> int:
+        p = self.personality
+        if name not in p.modes:
+            return DENIED
+        if name == "OFFBOARD" and not self.streaming(t):
+            self.say(4, "Offboard denied: no setpoint stream")
+            return DENIED
+        if name == p.takeoff == "AUTO.TAKEOFF" and not self.armed:
+            return DENIED
+        if name != self.mode:
+            self.say(6, f"Mode {name}")
+        self.mode = name
+        self.failsafe = ""
+        return ACCEPTED
+
+    def takeoff(self, alt: float, t: float, landed: bool) -> int:
+        if not self.armed:
+            return DENIED
+        if self.personality.name == "ardupilot" and self.mode not in ("GUIDED", "GUIDED_NOGPS"):
+            return DENIED
+        self._takeoff_alt = (
+            alt if alt > 0.0 and math.isfinite(alt) else self.params.get("MIS_TAKEOFF_ALT", 2.5)
+        )
+        self.setpoint = Setpoint("position", t, pos_enu=(math.nan, math.nan, self._takeoff_alt))
+        if self.personality.name == "px4":
+            self.mode = "AUTO.TAKEOFF"
+            self.say(6, "Takeoff")
+        return ACCEPTED
+
+    # ------------------------------------------------------------------ the clock
+    def update(self, t: float, landed: bool, crashed: bool, pos_enu: np.ndarray) -> None:
+        """Timeouts and transitions at simulated time t."""
+        if crashed and self.armed:
+            self.armed = False
+            self.failsafe = "crash"
+            self.say(2, "Crash detected: disarmed")
+        self._check_setpoint_loss(t)
+        self._check_landed(t, landed)
+        if self.mode == "AUTO.TAKEOFF" and pos_enu[2] >= self.spawn_enu[2] + self._takeoff_alt - 0.2:
+            self.mode = "AUTO.LOITER"
+            self.say(6, "Takeoff complete")
+
+    def _check_setpoint_loss(self, t: float) -> None:
+        sp = self.setpoint
+        if not self.armed or sp is None or (sp.kind == "position" and self.personality.name == "ardupilot"):
+            return
+        if self.mode == "OFFBOARD":
+            if t - sp.t > self.params["COM_OF_LOSS_T"]:
+                action = int(self.params["COM_OBL_RC_ACT"])
+                self.mode = "AUTO.LAND" if action == 4 else "AUTO.LOITER"
+                self.failsafe = "offboard lost"
+                self.say(4, f"Failsafe: offboard lost, {'land' if action == 4 else 'hold'}")
+        elif (
+            self.mode in ("GUIDED", "GUIDED_NOGPS")
+            and sp.kind == "attitude"
+            and t - sp.t > self.params["GUID_TIMEOUT"]
+            and self.failsafe != "guided timeout"
+        ):
+            self.failsafe = "guided timeout"
+            self.say(4, "Guided: setpoint timeout, holding")
+
+    def _check_landed(self, t: float, landed: bool) -> None:
+        landing = self.mode in ("AUTO.LAND", "LAND")
+        if not (self.armed and landed and landing):
+            self._landed_since = None
+            return
+        if self._landed_since is None:
+            self._landed_since = t
+        elif t - self._landed_since > 0.5:
+            self.armed = False
+            self._landed_since = None
+            self.say(6, "Landing detected: disarmed")
+
+    # ------------------------------------------------------------------ the output
+    def thrust_n(self, normalized: float) -> float:
+        """The vehicle's thrust curve: linear through the true hover throttle."""
+        return self.weight_n * max(0.0, min(1.0, normalized)) / self.personality.true_hover
+
+    def control(self, pos_enu: np.ndarray, yaw: float) -> tuple[int, dict[str, object]]:
+        """The fleet control mode for this vehicle and what it tracks."""
+        if not self.armed:
+            return IDLE, {}
+        sp = self.setpoint
+        if self.mode in ("AUTO.LAND", "LAND"):
+            return POSITION, {"land": True}
+        offboard = self.mode in ("OFFBOARD", "GUIDED", "GUIDED_NOGPS", "AUTO.TAKEOFF")
+        if not offboard or sp is None or self.failsafe:
+            return POSITION, {"hold": True}
+        if sp.kind == "position":
+            return POSITION, {"target": sp.pos_enu}
+        if sp.kind == "torque":
+            return TORQUE, {"torque": sp.torque, "thrust": self.thrust_n(sp.thrust)}
+        ap_climb = self.personality.name == "ardupilot" and not int(self.params["GUID_OPTIONS"]) & 8
+        if ap_climb:
+            climb = (sp.thrust - 0.5) * 2.0 * self.params["PILOT_SPEED_UP"]
+            return CLIMB_RATE, {"eta": sp.eta_enu_flu, "climb": climb}
+        return ATTITUDE, {"eta": sp.eta_enu_flu, "thrust": self.thrust_n(sp.thrust)}
+
+
+def setpoint_from_attitude_target(msg: object, t: float) -> Setpoint | None:
+    """SET_ATTITUDE_TARGET -> Setpoint, or None if it is nonsense (counted by the caller).
+
+    The quaternion rotates LOCAL_NED into BODY_FRD. Body rates are not tracked by this
+    simulator: a setpoint that ignores the attitude (type_mask bit 7) is refused.
+    """
+    q = [float(c) for c in msg.q]  # type: ignore[attr-defined]
+    thrust = float(msg.thrust)  # type: ignore[attr-defined]
+    type_mask = int(msg.type_mask)  # type: ignore[attr-defined]
+    if not all(math.isfinite(c) for c in [*q, thrust]) or not 0.0 <= thrust <= 1.0:
+        return None
+    if type_mask & 0x80:  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
+        return None
+    norm = math.sqrt(sum(c * c for c in q))
+    if abs(norm - 1.0) > 1e-3:
+        return None
+    r = frames.rot_of_quat(np.array(q) / norm)
+    eta = frames.euler_ned_frd_to_enu_flu(*frames.euler_of(r))
+    return Setpoint("attitude", t, eta_enu_flu=eta, thrust=thrust, echo_ms=int(msg.time_boot_ms))  # type: ignore[attr-defined]

@@ -1,0 +1,153 @@
+"""``--scenario FILE``: where the fleet spawns, its home, noise, faults and disturbances.
+
+A small YAML file, every key optional::
+
+    fleet: paper            # the paper's leader + six followers at Eq. (66), or a count
+    vehicles: [{spawn_enu_m: [0, 0, 0], yaw_deg: 90}, ...]   # instead of fleet
+    home: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488}
+    physics_hz: 2000
+    companion: rise         # rise | stock
+    td_r: 20
+    noise: {position_m: 0.0, attitude_rad: 0.0}
+    seed: 1
+    faults: "loss=0.1,delay=0.02"          # the --faults syntax
+    disturbances:           # the paper's Eq. (67): step and torque on vehicle 0, pulses on the rest
+      step_n: 2.0, step_time_s: 50, step_axes: xyz
+      torque_nm: 0.6, torque_phase_s: 20, torque_axes: xyz
+      pulse_m_s2: 10, pulse_centers_s: [10, 60], pulse_width_s: 0.1, pulse_axes: xy
+      wind_enu_m_s: [0, 0, 0]
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from quadlink.errors import QuadlinkError
+
+from .disturbances import Loads
+
+# Eq. (66): the followers start on the hexagon of radius 6 m around the leader.
+PAPER_SPAWN = np.array(
+    [[0.0, 0.0, 0.0]]
+    + [[6 * math.sin(k * math.pi / 3), 6 * math.cos(k * math.pi / 3), 0.0] for k in range(1, 7)]
+)
+
+_KEYS = {
+    "fleet",
+    "vehicles",
+    "home",
+    "physics_hz",
+    "companion",
+    "td_r",
+    "noise",
+    "seed",
+    "faults",
+    "disturbances",
+}
+
+
+def _fail(source: str, key: str, msg: str) -> None:
+    raise QuadlinkError(f"{source}: {key}: {msg}")
+
+
+def _num(source: str, d: dict[str, Any], key: str, default: float, path: str) -> float:
+    v = d.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        _fail(source, f"{path}{key}", f"expected a finite number, got {v!r}")
+    return float(v)
+
+
+def _axes(source: str, d: dict[str, Any], key: str, default: str, path: str) -> np.ndarray:
+    v = d.get(key, default)
+    if not isinstance(v, str) or not v or set(v) - set("xyz"):
+        _fail(source, f"{path}{key}", f"expected letters from x, y, z, got {v!r}")
+    return np.array([float(c in v) for c in "xyz"])
+
+
+def load(path: str | Path, n: int | None) -> dict[str, Any]:
+    """Read a scenario into FleetConfig keyword arguments (plus ``n``)."""
+    source = str(path)
+    try:
+        data = yaml.safe_load(Path(path).read_text(encoding="utf-8")) or {}
+    except OSError as exc:
+        raise QuadlinkError(f"{source}: cannot read the scenario: {exc.strerror or exc}") from None
+    except yaml.YAMLError as exc:
+        raise QuadlinkError(f"{source}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    if not isinstance(data, dict):
+        _fail(source, "(top level)", "expected a mapping")
+    for key in data:
+        if key not in _KEYS:
+            _fail(source, str(key), f"unknown key (known: {', '.join(sorted(_KEYS))})")
+    out: dict[str, Any] = {}
+    spawn, yaw = _spawn(source, data, n)
+    out["n"], out["spawn_enu"], out["yaw_enu"] = len(spawn), spawn, yaw
+    home = data.get("home") or {}
+    out["home_lat_deg"] = _num(source, home, "lat_deg", 47.397742, "home.")
+    out["home_lon_deg"] = _num(source, home, "lon_deg", 8.545594, "home.")
+    out["home_alt_m"] = _num(source, home, "alt_m", 488.0, "home.")
+    out["physics_hz"] = _num(source, data, "physics_hz", 2000.0, "")
+    out["td_r"] = _num(source, data, "td_r", 20.0, "")
+    out["seed"] = int(_num(source, data, "seed", 1, ""))
+    companion = data.get("companion", "rise")
+    if companion not in ("rise", "stock"):
+        _fail(source, "companion", f"expected rise or stock, got {companion!r}")
+    out["companion"] = companion
+    noise = data.get("noise") or {}
+    out["noise_pos_m"] = _num(source, noise, "position_m", 0.0, "noise.")
+    out["noise_att_rad"] = _num(source, noise, "attitude_rad", 0.0, "noise.")
+    if "faults" in data:
+        out["faults_spec"] = str(data["faults"])
+    if "disturbances" in data:
+        out["loads"] = _loads(source, data["disturbances"] or {}, out["n"])
+    return out
+
+
+def _spawn(source: str, data: dict[str, Any], n: int | None) -> tuple[np.ndarray, np.ndarray]:
+    if "vehicles" in data:
+        rows = data["vehicles"]
+        if not isinstance(rows, list) or not rows:
+            _fail(source, "vehicles", "expected a list of {spawn_enu_m, yaw_deg}")
+        spawn, yaw = [], []
+        for i, v in enumerate(rows):
+            p = v.get("spawn_enu_m") if isinstance(v, dict) else None
+            if not (isinstance(p, list) and len(p) == 3 and all(isinstance(c, (int, float)) for c in p)):
+                _fail(source, f"vehicles[{i}].spawn_enu_m", f"expected [x, y, z] in metres, got {p!r}")
+            spawn.append([float(c) for c in p])  # type: ignore[union-attr]
+            yaw.append(math.radians(90.0 - _num(source, v, "yaw_deg", 0.0, f"vehicles[{i}].")))
+        return np.array(spawn), np.array(yaw)
+    fleet = data.get("fleet", "paper")
+    if fleet == "paper":
+        return PAPER_SPAWN.copy(), np.full(7, math.pi / 2)
+    count = fleet if isinstance(fleet, int) and fleet > 0 else n
+    if count is None:
+        _fail(source, "fleet", f"expected paper or a vehicle count, got {fleet!r}")
+    return np.array([[3.0 * i, 0.0, 0.0] for i in range(int(count))]), np.full(int(count), math.pi / 2)
+
+
+def _loads(source: str, d: dict[str, Any], n: int) -> Loads:
+    p = "disturbances."
+    lead = np.zeros((n, 1))
+    lead[0] = 1.0
+    centers = d.get("pulse_centers_s", [10.0, 60.0])
+    if not isinstance(centers, list):
+        _fail(source, f"{p}pulse_centers_s", f"expected a list of times, got {centers!r}")
+    wind = d.get("wind_enu_m_s", [0.0, 0.0, 0.0])
+    if not (isinstance(wind, list) and len(wind) == 3):
+        _fail(source, f"{p}wind_enu_m_s", f"expected [x, y, z] in m/s, got {wind!r}")
+    return Loads(
+        step_time=_num(source, d, "step_time_s", 50.0, p),
+        step_amp=lead * _num(source, d, "step_n", 0.0, p) * _axes(source, d, "step_axes", "xyz", p),
+        torque_phase=_num(source, d, "torque_phase_s", 20.0, p),
+        torque_amp=lead * _num(source, d, "torque_nm", 0.0, p) * _axes(source, d, "torque_axes", "xyz", p),
+        pulse_centers=np.array([float(c) for c in centers]),
+        pulse_width=_num(source, d, "pulse_width_s", 0.1, p),
+        pulse_amp=(1.0 - lead)
+        * _num(source, d, "pulse_m_s2", 0.0, p)
+        * _axes(source, d, "pulse_axes", "xy", p),
+        wind=np.tile(np.array([float(c) for c in wind]), (n, 1)),
+    )

@@ -1,0 +1,740 @@
+"""The MAVLink side of the fleet: one endpoint per vehicle, telemetry streams, commands,
+parameters and setpoints, on a simulated clock.
+
+``Fleet`` owns the vehicles (``vehicle.FleetState`` stepped in one batched call), one
+``autopilot.Autopilot`` and one pymavlink codec per vehicle, and the links with their fault
+pipes. ``Fleet.tick()`` advances simulated time by one telemetry tick; ``Fleet.run()`` paces
+ticks to the wall clock (times ``speedup``) or, in lockstep, to the clients' answers.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from quadlink.control.gains import PAPER
+
+from . import frames
+from .autopilot import (
+    ACCEPTED,
+    DENIED,
+    FAILED,
+    PERSONALITIES,
+    UNSUPPORTED,
+    Autopilot,
+    Setpoint,
+    setpoint_from_attitude_target,
+)
+from .disturbances import Loads
+from .dynamics import GRAVITY, Airframe, plant_params
+from .faults import NONE, Faults, FaultyPipe
+from .links import TcpServerLink, UdpLink
+from .vehicle import (
+    ATTITUDE,
+    CLIMB_RATE,
+    COMPANION_PD,
+    COMPANION_RISE,
+    IDLE,
+    POSITION,
+    TORQUE,
+    CompanionGains,
+    PositionGains,
+    _restart_companion,
+    advance,
+    new_state,
+)
+
+EARTH_RADIUS = 6378137.0
+MAX_RATE_HZ = 250.0
+
+# Default streams [Hz], close to what PX4 SITL's onboard link and ArduPilot SITL send.
+DEFAULT_RATES = {
+    "HEARTBEAT": 1.0,
+    "SYS_STATUS": 1.0,
+    "EXTENDED_SYS_STATE": 2.0,
+    "ATTITUDE": 50.0,
+    "ATTITUDE_QUATERNION": 50.0,
+    "LOCAL_POSITION_NED": 50.0,
+    "GLOBAL_POSITION_INT": 10.0,
+    "ATTITUDE_TARGET": 10.0,
+    "HOME_POSITION": 0.5,
+}
+MSG_IDS = {name: getattr(mav, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_RATES}
+MSG_NAMES = {v: k for k, v in MSG_IDS.items()}
+
+
+@dataclass
+class FleetConfig:
+    n: int = 1
+    personality: str = "px4"
+    speedup: float = 1.0
+    base_port: int | None = None  # 14540 (px4) or 5760 (ardupilot) when None
+    host: str = "127.0.0.1"
+    signing_key: bytes | None = None
+    faults: list[tuple[Faults, Faults]] | None = None  # (up, down) per vehicle
+    lockstep: bool = False
+    lockstep_hz: float = 50.0
+    lockstep_timeout_s: float = 1.0
+    physics_hz: float = 2000.0
+    tick_hz: float = MAX_RATE_HZ
+    companion: str = "rise"  # rise | stock
+    td_r: float = 20.0
+    spawn_enu: np.ndarray | None = None  # (n, 3); default: a row 3 m apart
+    yaw_enu: np.ndarray | None = None
+    home_lat_deg: float = 47.397742
+    home_lon_deg: float = 8.545594
+    home_alt_m: float = 488.0
+    loads: Loads | None = None
+    noise_pos_m: float = 0.0
+    noise_att_rad: float = 0.0
+    seed: int = 1
+    airframe: Airframe = field(default_factory=Airframe)
+
+    def endpoint_ports(self, i: int) -> tuple[int, int]:
+        """(vehicle listens, vehicle sends to) for PX4; (tcp port, 0) for ArduPilot."""
+        if self.personality == "ardupilot":
+            return (self.base_port or 5760) + 10 * i, 0
+        base = self.base_port or 14540
+        return base + 40 + i, base + i
+
+
+class _Sink:
+    """pymavlink writes encoded packets into this; the server takes them out."""
+
+    def __init__(self) -> None:
+        self.packets: list[bytes] = []
+
+    def write(self, data: bytes) -> None:
+        self.packets.append(bytes(data))
+
+
+@dataclass
+class Counters:
+    received: int = 0
+    bad_data: int = 0  # bad CRC, truncated, unknown message id, bad or missing signature
+    not_for_us: int = 0
+    nonsense: int = 0  # decoded, but values out of range (NaN quaternion, thrust > 1, ...)
+    signature_rejected: int = 0
+
+
+class VehicleLink:
+    """One vehicle's MAVLink codec, link and fault pipes."""
+
+    def __init__(self, fleet: Fleet, i: int) -> None:
+        cfg = fleet.cfg
+        self.sysid = i + 1
+        self.sink = _Sink()
+        self.mav = mav.MAVLink(self.sink, srcSystem=self.sysid, srcComponent=1)
+        self.mav.robust_parsing = True
+        if cfg.signing_key is not None:
+            self.mav.signing.secret_key = cfg.signing_key
+            self.mav.signing.link_id = 1
+            self.mav.signing.sign_outgoing = True
+            self.mav.signing.timestamp = int(time.time() - 1420070400) * 100000
+        listen, remote = cfg.endpoint_ports(i)
+        if cfg.personality == "ardupilot":
+            self.link: UdpLink | TcpServerLink = TcpServerLink((cfg.host, listen))
+            self.endpoint = f"tcp:{cfg.host}:{self.link.local[1]}"
+        else:
+            self.link = UdpLink((cfg.host, listen), (cfg.host, remote))
+            self.endpoint = f"udp {cfg.host}:{self.link.local[1]} -> {cfg.host}:{remote}"
+        up, down = cfg.faults[i] if cfg.faults else (NONE, NONE)
+        rng = np.random.default_rng([cfg.seed, i])
+        self.up = FaultyPipe(up, rng)
+        self.down = FaultyPipe(down, np.random.default_rng([cfg.seed, i, 1]))
+        self.counters = Counters()
+        self.intervals = dict(DEFAULT_RATES)
+        self.next_due = dict.fromkeys(DEFAULT_RATES, 0.0)
+        self.released_stamp_ms = -1  # newest lockstep telemetry the client has been given
+        self.answered_ms = -1  # newest telemetry stamp a setpoint has echoed
+
+    def decode(self, data: bytes) -> list[Any]:
+        before = self.mav.signing.reject_count if self.mav.signing.secret_key else 0
+        msgs = self.mav.parse_buffer(data) or []
+        if self.mav.signing.secret_key:
+            self.counters.signature_rejected += self.mav.signing.reject_count - before
+        out = []
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                self.counters.bad_data += 1
+            else:
+                out.append(m)
+        return out
+
+    def encode(self, send: Callable[..., None], *args: Any) -> bytes:
+        send(*args)
+        return self.sink.packets.pop()
+
+
+class Fleet:
+    def __init__(self, cfg: FleetConfig, log: Callable[[str], None] | None = None) -> None:
+        self.cfg = cfg
+        self.log = log or (lambda s: print(s, file=sys.stderr))
+        n = cfg.n
+        spawn = (
+            cfg.spawn_enu if cfg.spawn_enu is not None else np.array([[3.0 * i, 0.0, 0.0] for i in range(n)])
+        )
+        yaw = cfg.yaw_enu if cfg.yaw_enu is not None else np.full(n, math.pi / 2)  # facing north
+        self.spawn = np.asarray(spawn, dtype=np.float64).reshape(n, 3)
+        self.state = new_state(self.spawn.copy(), np.asarray(yaw, dtype=np.float64))
+        self.plant = plant_params([cfg.airframe] * n)
+        self.weight = self.plant.mass * GRAVITY
+        g = PAPER.attitude
+        self.companion = CompanionGains(
+            g.lam, g.sigma, g.ks, g.beta, cfg.td_r, np.array([2.0, 2.0, 1.0]), np.array([0.3, 0.3, 0.3])
+        )
+        self.pos_gains = PositionGains(
+            np.array([1.0, 1.0, 1.5]), np.array([2.5, 2.5, 3.0]), math.radians(35.0), 3.0
+        )
+        self.state.companion[:] = COMPANION_RISE if cfg.companion == "rise" else COMPANION_PD
+        z = np.zeros((n, 3))
+        self.loads = cfg.loads or Loads(1e9, z, 0.0, z, np.zeros(0), 0.1, z, z.copy())
+        personality = PERSONALITIES[cfg.personality]()
+        self.autopilots = [Autopilot(i, personality, self.spawn[i], float(self.weight[i])) for i in range(n)]
+        self.links = [VehicleLink(self, i) for i in range(n)]
+        self.rng = np.random.default_rng([cfg.seed, 99])
+        self.t = 0.0
+        self.h = 1.0 / cfg.physics_hz
+        self.steps_per_tick = max(1, round(cfg.physics_hz / cfg.tick_hz))
+        self.tick_s = self.steps_per_tick * self.h
+        self.lockstep_every = max(1, round(cfg.physics_hz / cfg.lockstep_hz / self.steps_per_tick))
+        self.ticks = 0
+        self.behind_reported = 0.0
+        self.lockstep_timeouts = 0
+        self._control: list[tuple[int, dict[str, object]]] = [(IDLE, {}) for _ in range(n)]
+        self._by_link = {id(v.link): v for v in self.links}
+        self._kin_cache: dict[int, tuple[int, _Kin]] = {}
+        # Compile (or load) the physics kernels now, not inside the first paced tick.
+        advance(0.0, 0, self.h, self.state, self.companion, self.pos_gains, self.plant, self.loads)
+
+    # ------------------------------------------------------------------ lifecycle
+    def endpoints(self) -> list[str]:
+        return [f"vehicle {i} (sysid {v.sysid}): {v.endpoint}" for i, v in enumerate(self.links)]
+
+    def close(self) -> None:
+        for v in self.links:
+            v.link.close()
+
+    def __enter__(self) -> Fleet:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def time_boot_ms(self) -> int:
+        return round(self.t * 1000.0)
+
+    # ------------------------------------------------------------------ the loop
+    def run(self, should_stop: Callable[[], bool], duration_s: float | None = None) -> None:
+        wall0 = time.perf_counter()
+        while not should_stop() and (duration_s is None or self.t < duration_s):
+            if self.cfg.lockstep and self.ticks % self.lockstep_every == 0 and self.ticks > 0:
+                self._await_answers(should_stop)
+            self.tick()
+            if not self.cfg.lockstep:
+                self._pace(wall0)
+
+    def _pace(self, wall0: float) -> None:
+        target = wall0 + self.t / self.cfg.speedup
+        while True:
+            now = time.perf_counter()
+            if now >= target:
+                break
+            self._poll(min(target - now, 0.005))
+        behind = time.perf_counter() - target
+        if behind > 0.1 and time.perf_counter() - self.behind_reported > 5.0:
+            self.behind_reported = time.perf_counter()
+            self.log(
+                f"sitl-mock: falling behind: simulated time runs slower than {self.cfg.speedup:g}x "
+                f"real time (t = {self.t:.1f} s, {behind:.2f} s behind)"
+            )
+
+    def _await_answers(self, should_stop: Callable[[], bool]) -> None:
+        deadline = time.perf_counter() + self.cfg.lockstep_timeout_s
+        while not should_stop():
+            waiting = [v for v in self.links if v.answered_ms < v.released_stamp_ms]
+            if not waiting:
+                return
+            if time.perf_counter() > deadline:
+                self.lockstep_timeouts += 1
+                names = ", ".join(str(v.sysid - 1) for v in waiting)
+                self.log(
+                    f"sitl-mock: lockstep: no setpoint answering t = {waiting[0].released_stamp_ms} ms "
+                    f"from vehicle(s) {names} within {self.cfg.lockstep_timeout_s:g} s; advancing"
+                )
+                for v in waiting:
+                    v.answered_ms = v.released_stamp_ms
+                return
+            self._poll(0.002)
+
+    def _poll(self, timeout: float) -> None:
+        readable, _, _ = select.select([v.link for v in self.links], [], [], max(0.0, timeout))
+        for link in readable:
+            self._receive(self._by_link[id(link)])
+
+    def tick(self) -> None:
+        """One telemetry tick: inputs, autopilot, physics, telemetry."""
+        for v in self.links:
+            self._receive(v)
+            for data in v.down.pop_due(self.t):
+                for m in v.decode(data):
+                    self._handle(v, m)
+        self._apply_autopilots()
+        self.t = advance(
+            self.t,
+            self.steps_per_tick,
+            self.h,
+            self.state,
+            self.companion,
+            self.pos_gains,
+            self.plant,
+            self.loads,
+        )
+        self.ticks += 1
+        self._send_telemetry()
+
+    def _receive(self, v: VehicleLink) -> None:
+        for data in v.link.recv():
+            if self.cfg.lockstep:
+                self._note_answers(v, data)
+            v.down.push(self.t, data)
+
+    def _note_answers(self, v: VehicleLink, data: bytes) -> None:
+        # Peek at setpoints as they reach the socket (before the down-link faults), so that
+        # lockstep waits for the answer, not for its injected delay.
+        for m in _peek(data):
+            if m.get_type() in ("SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED") and getattr(
+                m, "target_system", v.sysid
+            ) in (0, v.sysid):
+                v.answered_ms = max(v.answered_ms, int(m.time_boot_ms))
+
+    # ------------------------------------------------------------------ autopilot -> physics
+    def _apply_autopilots(self) -> None:
+        s = self.state
+        for i, ap in enumerate(self.autopilots):
+            ap.update(self.t, bool(s.landed[i]), bool(s.crashed[i]), s.x[i, 0:3])
+            mode, what = ap.control(s.x[i, 0:3], float(s.x[i, 8]))
+            previous = self._control[i]
+            self._control[i] = (mode, what)
+            self._set_row(i, mode, what, changed=(mode != previous[0] or what.keys() != previous[1].keys()))
+
+    def _set_row(self, i: int, mode: int, what: dict[str, Any], changed: bool) -> None:
+        s = self.state
+        s.mode[i] = mode
+        if mode == POSITION:
+            if "land" in what:
+                # Descend where it is; the position loop's gain sets the speed (~0.5 m/s).
+                if changed:
+                    s.pos_target[i] = s.x[i, 0:3]
+                s.pos_target[i, 2] = s.x[i, 2] - 1.05
+                s.vel_target[i] = 0.0
+            elif "target" in what:
+                x, y, z = what["target"]  # type: ignore[misc]
+                if not math.isnan(x):
+                    s.pos_target[i] = (x, y, z)
+                elif changed:  # takeoff: climb where it stands to z above its ground
+                    s.pos_target[i] = (s.x[i, 0], s.x[i, 1], s.ground_z[i] + z)
+                s.vel_target[i] = 0.0
+            elif changed:  # hold where it is
+                s.pos_target[i] = s.x[i, 0:3]
+                s.vel_target[i] = 0.0
+        elif mode in (ATTITUDE, CLIMB_RATE):
+            s.sp_eta[i] = what["eta"]  # type: ignore[assignment]
+            if mode == ATTITUDE:
+                s.sp_thrust[i] = what["thrust"]  # type: ignore[assignment]
+            else:
+                s.vel_target[i] = (0.0, 0.0, what["climb"])  # type: ignore[assignment]
+        elif mode == TORQUE:
+            s.sp_torque[i] = what["torque"]  # type: ignore[assignment]
+            s.sp_thrust[i] = what["thrust"]  # type: ignore[assignment]
+        if changed and mode != IDLE:
+            s.yaw_target[i] = s.x[i, 8]
+            if mode == POSITION:
+                s.sp_eta[i] = (0.0, 0.0, s.x[i, 8])
+            _restart_companion(s, i, self.companion)
+
+    # ------------------------------------------------------------------ messages in
+    def _handle(self, v: VehicleLink, m: Any) -> None:
+        v.counters.received += 1
+        target = getattr(m, "target_system", None)
+        if target not in (None, 0, v.sysid):
+            v.counters.not_for_us += 1
+            return
+        handler = _HANDLERS.get(m.get_type())
+        if handler is not None:
+            handler(self, v, m)
+
+    def _ack(self, v: VehicleLink, m: Any, command: int, result: int) -> None:
+        self._send(
+            v,
+            v.encode(v.mav.command_ack_send, command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()),
+        )
+
+    def _command(self, v: VehicleLink, m: Any) -> None:
+        ap = self.autopilots[v.sysid - 1]
+        i = v.sysid - 1
+        landed = bool(self.state.landed[i])
+        c = int(m.command)
+        params = [float(getattr(m, f"param{k}", math.nan)) for k in range(1, 8)]
+        if m.get_type() == "COMMAND_INT":
+            params[4], params[5] = float(m.x), float(m.y)
+            params[6] = float(m.z)
+        result = UNSUPPORTED
+        if c == mav.MAV_CMD_COMPONENT_ARM_DISARM:
+            result = ap.arm(params[0] >= 0.5, landed, force=int(params[1]) == 21196)
+        elif c == mav.MAV_CMD_DO_SET_MODE:
+            result = self._set_mode(ap, int(params[0]), params[1], params[2], landed)
+        elif c == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
+            result = self._set_interval(v, params[0], params[1])
+        elif c == mav.MAV_CMD_REQUEST_MESSAGE:
+            result = self._send_requested(v, params[0])
+        elif c == mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            result = self._send_requested(v, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        elif c == mav.MAV_CMD_NAV_TAKEOFF:
+            alt = params[6]
+            if ap.personality.name == "px4" and math.isfinite(alt):
+                alt -= self.cfg.home_alt_m + self.spawn[i, 2]  # PX4 takes AMSL
+            result = ap.takeoff(alt if math.isfinite(alt) and alt > 0.3 else math.nan, self.t, landed)
+        elif c == mav.MAV_CMD_NAV_LAND:
+            result = ap.set_mode(ap.personality.land, self.t, landed) if ap.armed else DENIED
+        self._ack(v, m, c, result)
+
+    def _set_mode(self, ap: Autopilot, base: int, main: float, sub: float, landed: bool) -> int:
+        if not base & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED or not math.isfinite(main):
+            return DENIED
+        if ap.personality.name == "px4":
+            custom = int(main) << 16 | (int(sub) << 24 if math.isfinite(sub) else 0)
+        else:
+            custom = int(main)
+        name = ap.personality.mode_from_custom(custom)
+        if name is None and ap.personality.name == "px4" and int(main) == 4:
+            name = "AUTO.LOITER"
+        return DENIED if name is None else ap.set_mode(name, self.t, landed)
+
+    def _set_interval(self, v: VehicleLink, msg_id: float, interval_us: float) -> int:
+        if not (math.isfinite(msg_id) and math.isfinite(interval_us)):
+            return DENIED
+        name = MSG_NAMES.get(int(msg_id))
+        if name is None:
+            return UNSUPPORTED
+        if interval_us == -1:
+            v.intervals[name] = 0.0
+        elif interval_us == 0:
+            v.intervals[name] = DEFAULT_RATES[name]
+        elif 1e6 / MAX_RATE_HZ <= interval_us <= 60e6:
+            v.intervals[name] = 1e6 / interval_us
+            v.next_due[name] = self.t
+        else:
+            return DENIED  # faster than 250 Hz or slower than a minute: refused, not fatal
+        return ACCEPTED
+
+    def _send_requested(self, v: VehicleLink, msg_id: float) -> int:
+        if not math.isfinite(msg_id):
+            return DENIED
+        mid = int(msg_id)
+        if mid == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            self._send(v, self._autopilot_version(v))
+        elif mid in MSG_NAMES:
+            self._send(v, self._telemetry(v, MSG_NAMES[mid]))
+        else:
+            return UNSUPPORTED
+        return ACCEPTED
+
+    def _legacy_set_mode(self, v: VehicleLink, m: Any) -> None:
+        ap = self.autopilots[v.sysid - 1]
+        name = ap.personality.mode_from_custom(int(m.custom_mode))
+        if name is not None:
+            ap.set_mode(name, self.t, bool(self.state.landed[v.sysid - 1]))
+
+    def _param(self, v: VehicleLink, m: Any) -> None:
+        ap = self.autopilots[v.sysid - 1]
+        names = list(ap.params)
+        kind = m.get_type()
+        if kind == "PARAM_REQUEST_LIST":
+            for k in range(len(names)):
+                self._param_value(v, ap, names, k)
+            return
+        pid = m.param_id if isinstance(m.param_id, str) else m.param_id.decode(errors="replace")
+        pid = pid.rstrip("\x00")
+        if kind == "PARAM_REQUEST_READ":
+            k = names.index(pid) if pid in names else int(m.param_index)
+            if 0 <= k < len(names):
+                self._param_value(v, ap, names, k)
+            return
+        value = float(m.param_value)
+        if pid in names and math.isfinite(value):
+            ap.params[pid] = value
+            self._param_value(v, ap, names, names.index(pid))
+        elif pid in names:
+            v.counters.nonsense += 1
+
+    def _param_value(self, v: VehicleLink, ap: Autopilot, names: list[str], k: int) -> None:
+        self._send(
+            v,
+            v.encode(
+                v.mav.param_value_send,
+                names[k].encode(),
+                ap.params[names[k]],
+                mav.MAV_PARAM_TYPE_REAL32,
+                len(names),
+                k,
+            ),
+        )
+
+    def _timesync(self, v: VehicleLink, m: Any) -> None:
+        if int(m.tc1) == 0:
+            self._send(v, v.encode(v.mav.timesync_send, int(self.t * 1e9), int(m.ts1)))
+
+    def _attitude_target(self, v: VehicleLink, m: Any) -> None:
+        sp = setpoint_from_attitude_target(m, self.t)
+        if sp is None:
+            v.counters.nonsense += 1
+            return
+        self.autopilots[v.sysid - 1].on_setpoint(sp)
+
+    def _position_target(self, v: VehicleLink, m: Any) -> None:
+        values = (float(m.x), float(m.y), float(m.z))
+        if int(m.coordinate_frame) != mav.MAV_FRAME_LOCAL_NED or not all(math.isfinite(c) for c in values):
+            v.counters.nonsense += 1
+            return
+        pos = frames.vec_ned_to_enu(np.array(values)) + self.spawn[v.sysid - 1]
+        self.autopilots[v.sysid - 1].on_setpoint(Setpoint("position", self.t, pos_enu=tuple(pos)))
+
+    def _actuator_target(self, v: VehicleLink, m: Any) -> None:
+        c = [float(x) for x in m.controls]
+        if int(m.group_mlx) != 0 or not all(math.isfinite(x) and -1.0 <= x <= 1.0 for x in c[:4]):
+            v.counters.nonsense += 1
+            return
+        # Normalized roll, pitch, yaw torque (FRD) and thrust; full scale is what the rotors
+        # can make: 2 d f_max on roll and pitch, yaw from the torque coefficient.
+        i = v.sysid - 1
+        p = self.plant
+        scale_rp = 2.0 * p.arm[i] * p.rotor_max[i]
+        scale_y = 4.0 * p.yaw_per_thrust[i] * p.rotor_max[i]
+        torque_flu = (c[0] * scale_rp, -c[1] * scale_rp, -c[2] * scale_y)
+        self.autopilots[i].on_setpoint(Setpoint("torque", self.t, torque=torque_flu, thrust=max(0.0, c[3])))
+
+    # ------------------------------------------------------------------ messages out
+    def _send(self, v: VehicleLink, data: bytes) -> None:
+        v.up.push(self.t, data)
+
+    def _flush(self, v: VehicleLink) -> None:
+        for data in v.up.pop_due(self.t):
+            v.link.send(data)
+            if self.cfg.lockstep:
+                for m in _peek(data):
+                    if m.get_type() == "LOCAL_POSITION_NED":
+                        v.released_stamp_ms = max(v.released_stamp_ms, int(m.time_boot_ms))
+
+    def _send_telemetry(self) -> None:
+        lockstep_boundary = self.cfg.lockstep and self.ticks % self.lockstep_every == 0
+        for v in self.links:
+            ap = self.autopilots[v.sysid - 1]
+            for sev, text in ap.statustext:
+                self._send(v, v.encode(v.mav.statustext_send, sev, text.encode()))
+            ap.statustext.clear()
+            for name, hz in v.intervals.items():
+                lockstep_stream = self.cfg.lockstep and name in ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION")
+                if lockstep_stream:
+                    due = lockstep_boundary
+                else:
+                    due = hz > 0.0 and self.t + 1e-9 >= v.next_due[name]
+                if due:
+                    self._send(v, self._telemetry(v, name))
+                    if hz > 0.0:
+                        v.next_due[name] = max(v.next_due[name] + 1.0 / hz, self.t)
+            self._flush(v)
+
+    def _kinematics(self, i: int) -> _Kin:
+        """What the vehicle's estimator would report, in MAVLink's frames, once per tick."""
+        cached = self._kin_cache.get(i)
+        if cached is not None and cached[0] == self.ticks:
+            return cached[1]
+        x = self.state.x[i]
+        px, py, pz = (float(c) for c in x[0:3] - self.spawn[i])
+        if self.cfg.noise_pos_m:
+            px, py, pz = (c + float(self.rng.normal(0.0, self.cfg.noise_pos_m)) for c in (px, py, pz))
+        roll, pitch, yaw = frames.euler_enu_flu_to_ned_frd(float(x[6]), float(x[7]), float(x[8]))
+        if self.cfg.noise_att_rad:
+            roll, pitch = (a + float(self.rng.normal(0.0, self.cfg.noise_att_rad)) for a in (roll, pitch))
+        p, q, r = frames.body_rates_flu(float(x[6]), float(x[7]), x[9:12])
+        kin = _Kin(
+            pos_ned=(py, px, -pz),
+            vel_ned=(float(x[4]), float(x[3]), -float(x[5])),
+            euler=(roll, pitch, yaw),
+            rates_frd=(float(p), -float(q), -float(r)),
+            quat=frames.quat_of_euler(roll, pitch, yaw),
+            pos_enu=(
+                px + float(self.spawn[i, 0]),
+                py + float(self.spawn[i, 1]),
+                pz + float(self.spawn[i, 2]),
+            ),
+        )
+        self._kin_cache[i] = (self.ticks, kin)
+        return kin
+
+    def _telemetry(self, v: VehicleLink, name: str) -> bytes:
+        i = v.sysid - 1
+        s = self.state
+        ap = self.autopilots[i]
+        ms = self.time_boot_ms
+        k = self._kinematics(i)
+        roll, pitch, yaw = k.euler
+        rates = k.rates_frd
+        pos_ned, vel_ned = k.pos_ned, k.vel_ned
+        m = v.mav
+        if name == "HEARTBEAT":
+            base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mav.MAV_MODE_FLAG_SAFETY_ARMED if ap.armed else 0)
+            status = mav.MAV_STATE_ACTIVE if ap.armed else mav.MAV_STATE_STANDBY
+            if s.crashed[i]:
+                status = mav.MAV_STATE_EMERGENCY
+            return v.encode(
+                m.heartbeat_send,
+                mav.MAV_TYPE_QUADROTOR,
+                ap.personality.autopilot,
+                base,
+                ap.custom_mode,
+                status,
+                3,
+            )
+        if name == "SYS_STATUS":
+            sensors = 0b1111111
+            remaining = max(0, 100 - int(self.t / 36.0))
+            return v.encode(
+                m.sys_status_send,
+                sensors,
+                sensors,
+                sensors,
+                200,
+                16000 - 10 * (100 - remaining),
+                -1,
+                remaining,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        if name == "EXTENDED_SYS_STATE":
+            landed_state = mav.MAV_LANDED_STATE_ON_GROUND if s.landed[i] else mav.MAV_LANDED_STATE_IN_AIR
+            return v.encode(m.extended_sys_state_send, 0, landed_state)
+        if name == "ATTITUDE":
+            return v.encode(m.attitude_send, ms, roll, pitch, yaw, *rates)
+        if name == "ATTITUDE_QUATERNION":
+            return v.encode(m.attitude_quaternion_send, ms, *k.quat, *rates, [0.0, 0.0, 0.0, 0.0])
+        if name == "LOCAL_POSITION_NED":
+            return v.encode(m.local_position_ned_send, ms, *pos_ned, *vel_ned)
+        if name == "GLOBAL_POSITION_INT":
+            lat, lon, alt = self.geodetic(np.array(k.pos_enu))
+            rel = -pos_ned[2] * 1000.0
+            hdg = round(math.degrees(yaw) % 360.0 * 100.0) % 36000
+            return v.encode(
+                m.global_position_int_send,
+                ms,
+                lat,
+                lon,
+                int(alt * 1000.0),
+                int(rel),
+                *(round(c * 100.0) for c in vel_ned),
+                hdg,
+            )
+        if name == "ATTITUDE_TARGET":
+            r, p_, y = frames.euler_enu_flu_to_ned_frd(*(float(c) for c in s.sp_eta[i]))
+            q = frames.quat_of_euler(r, p_, y)
+            thrust = float(s.sp_thrust[i]) / float(self.weight[i]) * ap.personality.true_hover
+            return v.encode(m.attitude_target_send, ms, 0b00000111, q, 0.0, 0.0, 0.0, min(1.0, thrust))
+        if name == "HOME_POSITION":
+            lat, lon, alt = self.geodetic(self.spawn[i])
+            return v.encode(
+                m.home_position_send,
+                lat,
+                lon,
+                int(alt * 1000.0),
+                0.0,
+                0.0,
+                0.0,
+                [1.0, 0.0, 0.0, 0.0],
+                0.0,
+                0.0,
+                0.0,
+                int(self.t * 1e6),
+            )
+        raise KeyError(name)
+
+    def _autopilot_version(self, v: VehicleLink) -> bytes:
+        caps = (
+            mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | mav.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+            | mav.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+            | mav.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | mav.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+        )
+        return v.encode(
+            v.mav.autopilot_version_send,
+            caps,
+            1 << 24 | 14 << 16,
+            0,
+            0,
+            0,
+            [0] * 8,
+            [0] * 8,
+            [0] * 8,
+            0,
+            0,
+            v.sysid,
+            [0] * 18,
+        )
+
+    def geodetic(self, pos_enu: np.ndarray) -> tuple[int, int, float]:
+        """(lat 1e7 deg, lon 1e7 deg, alt m AMSL) of a world-ENU point, flat earth at home."""
+        lat0 = math.radians(self.cfg.home_lat_deg)
+        lat = self.cfg.home_lat_deg + math.degrees(float(pos_enu[1]) / EARTH_RADIUS)
+        lon = self.cfg.home_lon_deg + math.degrees(float(pos_enu[0]) / (EARTH_RADIUS * math.cos(lat0)))
+        return round(lat * 1e7), round(lon * 1e7), self.cfg.home_alt_m + float(pos_enu[2])
+
+
+class _Kin(NamedTuple):
+    pos_ned: tuple[float, float, float]
+    vel_ned: tuple[float, float, float]
+    euler: tuple[float, float, float]
+    rates_frd: tuple[float, float, float]
+    quat: tuple[float, float, float, float]
+    pos_enu: tuple[float, float, float]
+
+
+_PEEK = mav.MAVLink(None)
+_PEEK.robust_parsing = True
+
+
+def _peek(data: bytes) -> list[Any]:
+    """Decode without touching a vehicle's codec (no signature or sequence bookkeeping)."""
+    try:
+        return [m for m in (_PEEK.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+    except Exception:  # a broken packet is simply not an answer
+        return []
+
+
+_HANDLERS: dict[str, Callable[[Fleet, VehicleLink, Any], None]] = {
+    "COMMAND_LONG": Fleet._command,
+    "COMMAND_INT": Fleet._command,
+    "SET_MODE": Fleet._legacy_set_mode,
+    "PARAM_REQUEST_LIST": Fleet._param,
+    "PARAM_REQUEST_READ": Fleet._param,
+    "PARAM_SET": Fleet._param,
+    "TIMESYNC": Fleet._timesync,
+    "SET_ATTITUDE_TARGET": Fleet._attitude_target,
+    "SET_POSITION_TARGET_LOCAL_NED": Fleet._position_target,
+    "SET_ACTUATOR_CONTROL_TARGET": Fleet._actuator_target,
+}
+
+__all__ = ["FAILED", "Fleet", "FleetConfig"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -46,8 +47,12 @@ def _run_sim(args: argparse.Namespace) -> int:
         outer_hz=args.rate,
     )
     if args.duration is not None:
-        if not args.duration > 0:
-            raise QuadlinkError(f"--duration: expected a number of seconds > 0, got {args.duration:g}")
+        shortest = 1.0 / scenario.rates.outer_hz
+        if not (math.isfinite(args.duration) and args.duration >= shortest):
+            raise QuadlinkError(
+                f"--duration: expected a finite number of seconds >= {shortest:g} (one outer tick), "
+                f"got {args.duration:g}"
+            )
         scenario = replace(scenario, duration_s=args.duration)
     out = Path(args.out) if args.out else _default_out("sim")
     try:
@@ -71,7 +76,7 @@ def _run_sim(args: argparse.Namespace) -> int:
         )
         if k == 0 and not args.quiet and JIT_ENABLED:
             print(
-                "  loading compiled kernels (the first run on a machine compiles them: about a minute)",
+                "  loading compiled kernels (the first run on a machine compiles them: about 30 s)",
                 file=sys.stderr,
             )
         result = simulate(sc, progress=None if args.quiet else print_progress())

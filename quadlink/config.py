@@ -8,6 +8,7 @@ what was expected, e.g.::
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 from collections.abc import Mapping
@@ -74,6 +75,10 @@ class _Node:
             return math.nan
         if value is None:
             self.fail(self.key(name), "required: expected a number")
+        if isinstance(value, str):
+            # YAML 1.1 reads 3e-7 (no dot) as text; take it as the number it plainly is.
+            with contextlib.suppress(ValueError):
+                value = float(value)
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             self.fail(self.key(name), f"expected a finite number, got {_show(value)}")
         if positive and not value > 0:
@@ -204,6 +209,11 @@ class DisturbanceConfig:
         if self.pulse_enabled and self.pulse_amplitude_m_s2 != 0.0:
             times.extend(self.pulse_centers_s)
         return sorted(set(times))
+
+    def event_leads(self) -> list[float]:
+        """For each event, how long before it its disturbance already acts [s]."""
+        pulses = set(self.pulse_centers_s) if self.pulse_enabled and self.pulse_amplitude_m_s2 else set()
+        return [3.0 * self.pulse_width_s if t in pulses else 0.0 for t in self.event_times()]
 
 
 @dataclass(frozen=True)
@@ -384,7 +394,7 @@ def _formation(node: _Node) -> Formation:
         )
     else:
         pts = node.raw("offsets_m")
-        if not isinstance(pts, list) or not pts:
+        if not isinstance(pts, list):
             node.fail(node.key("offsets_m"), f"expected a list of offsets [x, y, z], got {_show(pts)}")
         form = StaticOffsets(
             tuple(_vec3(p, node, f"{node.key('offsets_m')}[{i}]") for i, p in enumerate(pts))
@@ -469,16 +479,16 @@ def _rates(node: _Node, outer_override: float | None) -> Rates:
     )
     node.finish()
     if outer_override is not None:
-        if not outer_override > 0:
-            node.fail("--rate", f"expected a rate > 0 Hz, got {outer_override}")
+        if not (math.isfinite(outer_override) and outer_override > 0):
+            raise QuadlinkError(f"--rate: expected a rate > 0 Hz, got {outer_override:g}")
         rates = Rates(outer_override, rates.attitude_hz, rates.plant_hz)
     for name, hz in (("outer_hz", rates.outer_hz), ("attitude_hz", rates.attitude_hz)):
         ratio = rates.plant_hz / hz
         if hz > rates.plant_hz or abs(ratio - round(ratio)) > 1e-9:
-            node.fail(
-                node.key(name),
-                f"expected a rate that divides plant_hz ({rates.plant_hz:g} Hz) evenly, got {hz:g}",
-            )
+            msg = f"expected a rate that divides plant_hz ({rates.plant_hz:g} Hz) evenly, got {hz:g}"
+            if name == "outer_hz" and outer_override is not None:
+                raise QuadlinkError(f"--rate: {msg}")
+            node.fail(node.key(name), msg)
     return rates
 
 
@@ -490,6 +500,10 @@ def _limits(node: _Node) -> LimitsConfig:
             f"expected an angle in (0, 90] degrees or null (90: never upside down), got {tilt:g}",
         )
     lo = node.number("thrust_min_weight", 0.0, minimum=0.0)
+    if lo >= 1.0:
+        node.fail(
+            node.key("thrust_min_weight"), f"expected less than 1 (the vehicle could not descend), got {lo:g}"
+        )
     hi = node.number("thrust_max_weight", 3.0, positive=True)
     if hi <= lo:
         node.fail(node.key("thrust_max_weight"), f"expected more than thrust_min_weight ({lo:g}), got {hi:g}")
@@ -514,7 +528,12 @@ def _vehicles(root: _Node, formation: Formation, reference: Trajectory) -> tuple
         return tuple(fleet)
     if not isinstance(raw, list) or not raw:
         root.fail("vehicles", f"expected a list of vehicles, got {_show(raw)}")
-    roles = [v.get("role", "follower") if isinstance(v, Mapping) else None for v in raw]
+    for i, v in enumerate(raw):
+        if not isinstance(v, Mapping):
+            root.fail(f"vehicles[{i}]", f"expected a mapping with name, role, spawn_enu_m, got {_show(v)}")
+        if v.get("role", "follower") not in ("leader", "follower"):
+            root.fail(f"vehicles[{i}].role", f"expected one of leader, follower, got {_show(v.get('role'))}")
+    roles = [v.get("role", "follower") for v in raw]
     if roles.count("leader") != 1:
         root.fail("vehicles", "expected exactly one vehicle with role: leader")
     if roles.count("follower") != formation.count:

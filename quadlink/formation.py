@@ -63,7 +63,8 @@ class StaticOffsets:
 
     def offsets(self, t: Array) -> tuple[Array, Array]:
         t = np.asarray(t, dtype=np.float64)
-        d = np.broadcast_to(np.asarray(self.points, dtype=np.float64), (t.size, self.count, 3))
+        pts = np.asarray(self.points, dtype=np.float64).reshape(self.count, 3)
+        d = np.broadcast_to(pts, (t.size, self.count, 3))
         return d.copy(), np.zeros((t.size, self.count, 3))
 
 

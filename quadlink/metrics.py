@@ -6,7 +6,6 @@ tracking error xi_d - xi, each follower's formation error), vehicle by vehicle.
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -15,6 +14,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
+
+
+# Bits of the per-sample limit flags (the inverter's TILT_LIMITED, THRUST_LIMITED, and the
+# rotors' saturation): time spent with each active is reported per vehicle.
+LIMIT_BITS = {"tilt": 1, "thrust": 2, "rotors": 4}
 
 
 def _finite_or_none(x: float) -> float | None:
@@ -34,17 +38,25 @@ def settle_time(t: Array, norm: Array, t_event: float, threshold: float) -> floa
 
 
 def event_metrics(
-    t: Array, err: Array, events: Sequence[float], threshold: float, unit: str = "m"
+    t: Array,
+    err: Array,
+    events: Sequence[float],
+    threshold: float,
+    unit: str = "m",
+    leads: Sequence[float] | None = None,
 ) -> list[dict[str, Any]]:
     """Peak and settling per disturbance event; the window runs to the next event.
 
     err is (m, 3) for one vehicle. Keys: t_s, peak_abs_<unit> [3], peak_norm_<unit>, settle_s.
+    leads[k] [s] is how long before events[k] its disturbance already acts (a Gaussian pulse
+    centred on its event rises 3 widths before it): the previous window closes that early,
+    so the next disturbance's rise is not read as the previous one failing to settle.
     """
     out: list[dict[str, Any]] = []
-    bounds = [*list(events), math.inf]
+    ends = [*[e - (leads[k] if leads else 0.0) for k, e in enumerate(events)][1:], math.inf]
     norm = np.linalg.norm(err, axis=1)
-    for t0, t1 in itertools.pairwise(bounds):
-        w = (t >= t0) & (t < t1)
+    for t0, t1 in zip(events, ends, strict=True):
+        w = (t >= t0) & (t < max(t1, t0))
         if not np.any(w):
             continue
         out.append(
@@ -69,6 +81,9 @@ def vehicle_metrics(
     tilt: Array | None = None,
     att_err: Array | None = None,
     att_threshold_rad: float = 0.01,
+    leads: Sequence[float] | None = None,
+    flags: Array | None = None,
+    dt: float | None = None,
 ) -> dict[str, Any]:
     """Metrics of one vehicle: err (m, 3), tilt (m,) [rad], att_err (m, 3) [rad]."""
     steady = t >= (t[-1] - steady_window_s) if t.size else np.zeros(0, dtype=bool)
@@ -80,11 +95,16 @@ def vehicle_metrics(
         "steady_mean_norm_m": float(np.linalg.norm(err[steady], axis=1).mean()),
         "max_abs_m": [float(x) for x in np.max(np.abs(err), axis=0)],
         "max_tilt_rad": _finite_or_none(float(np.max(tilt))) if tilt is not None and tilt.size else None,
-        "events": event_metrics(t, err, events, settle_threshold_m),
+        "events": event_metrics(t, err, events, settle_threshold_m, leads=leads),
     }
+    if flags is not None and dt is not None:
+        bits = flags.astype(np.int64)
+        m["limit_active_s"] = {
+            name: float(np.count_nonzero(bits & bit) * dt) for name, bit in LIMIT_BITS.items()
+        }
     if att_err is not None:
         m["att_steady_mean_abs_rad"] = [float(x) for x in np.abs(att_err[steady]).mean(axis=0)]
-        m["att_events"] = event_metrics(t, att_err, events, att_threshold_rad, unit="rad")
+        m["att_events"] = event_metrics(t, att_err, events, att_threshold_rad, unit="rad", leads=leads)
     return m
 
 

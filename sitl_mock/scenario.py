@@ -125,8 +125,8 @@ def _spawn(source: str, data: dict[str, Any], n: int | None) -> tuple[np.ndarray
         return PAPER_SPAWN.copy(), np.full(7, math.pi / 2)
     count = fleet if isinstance(fleet, int) and fleet > 0 else n
     if count is None:
-        _fail(source, "fleet", f"expected paper or a vehicle count, got {fleet!r}")
-    return np.array([[3.0 * i, 0.0, 0.0] for i in range(int(count))]), np.full(int(count), math.pi / 2)
+        raise QuadlinkError(f"{source}: fleet: expected paper or a vehicle count, got {fleet!r}")
+    return np.array([[3.0 * i, 0.0, 0.0] for i in range(count)]), np.full(count, math.pi / 2)
 
 
 def _loads(source: str, d: dict[str, Any], n: int) -> Loads:

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from quadlink.config import load_scenario
+from quadlink.config import LimitsConfig, load_scenario
 from quadlink.control import AttitudeRise, FollowerIsmc, Ismc, LeaderRise, Limits
 from quadlink.control.follower import formation_error
 from quadlink.sim import simulate
@@ -30,14 +30,23 @@ def _loads(s, n: int, leader: bool) -> Loads:
         d.torque_amplitude_nm * ones * leader,
         np.array(d.pulse_centers_s),
         d.pulse_width_s,
-        d.pulse_amplitude_m_s2 * ones * (not leader),
+        d.pulse_amplitude_m_s2 * ones * np.asarray(d.pulse_axes) * (not leader),
         0 * ones,
     )
 
 
 @pytest.mark.parametrize("followers", ["point-mass", "quadrotor"])
 def test_step_by_step_equals_fused_loop(followers: str) -> None:
-    s = replace(load_scenario(PAPER, followers=followers), duration_s=2.0, record_hz=1000.0)
+    # 12 s with a 45-degree tilt limit: through the first pulse, with the limits and the
+    # anti-windup paths active.
+    base = load_scenario(PAPER, followers=followers)
+    s = replace(
+        base,
+        duration_s=12.0,
+        record_hz=1000.0,
+        limits=LimitsConfig(np.radians(45.0), 0.1, 3.0),
+        disturbances=replace(base.disturbances, pulse_axes=(1.0, 1.0, 0.0)),
+    )
     ref = simulate(s)
     quad = followers == "quadrotor"
     a = s.airframe
@@ -109,4 +118,6 @@ def test_step_by_step_equals_fused_loop(followers: str) -> None:
             xf = x[1:].copy()
             rk4_point_mass(xf, t, h, accel, loads_f)
             x[1:] = xf
-    assert ref.t[-1] == pytest.approx(2.0)
+    assert ref.t[-1] == pytest.approx(12.0)
+    if quad:
+        assert (ref.flags[:, 1:] % 2 == 1).any(), "the tilt limit was never active"

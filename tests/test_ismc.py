@@ -45,3 +45,26 @@ def test_pd_by_hand() -> None:
         np.array([[1.0, 2.0, 3.0]]), np.array([[0.5, 0.5, 0.5]]), PAPER.pd_position.kp, PAPER.pd_position.kd
     )
     assert out[0] == pytest.approx([14 + 2.5, 28 + 2.5, 24 + 1.5])
+
+
+def test_formation_error_turns_with_the_leader() -> None:
+    from quadlink.control.follower import accel_to_thrust_vector, formation_error
+
+    # Leader at (1, 2, 3) moving east at 0.5 m/s, facing north (yaw pi/2) and turning at
+    # 0.2 rad/s; the slot is 2 m ahead of it, drifting left at 0.1 m/s; the follower sits
+    # at the origin. Ahead is north: d_w = (0, 2, 0); its rate R (0, 0.1, 0) = (-0.1, 0, 0)
+    # plus the turn 0.2 x (-2, 0, 0): (-0.5, 0, 0), cancelling the leader's 0.5 m/s.
+    e, e_dot = formation_error(
+        np.array([[1.0, 2.0, 3.0]]),
+        np.array([[0.5, 0.0, 0.0]]),
+        np.array([np.pi / 2]),
+        np.array([0.2]),
+        np.array([[2.0, 0.0, 0.0]]),
+        np.array([[0.0, 0.1, 0.0]]),
+        np.zeros((1, 3)),
+        np.zeros((1, 3)),
+    )
+    assert e[0] == pytest.approx([1.0, 4.0, 3.0])
+    assert e_dot[0] == pytest.approx([0.0, 0.0, 0.0], abs=1e-12)
+    v = accel_to_thrust_vector(np.array([[1.0, 0.0, 0.0]]), np.array([6.5]))
+    assert v[0] == pytest.approx(np.array([1.0, 0.0, 9.81]) * 6.5 / 9.81)

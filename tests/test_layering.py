@@ -38,6 +38,7 @@ def test_control_imports_only_numpy_and_itself() -> None:
         "os",
         "hashlib",
         "pathlib",
+        "shutil",
     )
     for mod, names in _modules("quadlink/control").items():
         bad = [n for n in names if not n.startswith(allowed)]
@@ -46,7 +47,11 @@ def test_control_imports_only_numpy_and_itself() -> None:
 
 def test_sitl_mock_uses_only_quadlink_control() -> None:
     for mod, names in _modules("sitl_mock").items():
-        bad = [n for n in names if n.startswith("quadlink") and not n.startswith(("quadlink.control", "quadlink.errors"))]
+        bad = [
+            n
+            for n in names
+            if n.startswith("quadlink") and not n.startswith(("quadlink.control", "quadlink.errors"))
+        ]
         assert not bad, f"{mod} imports {bad}"
 
 

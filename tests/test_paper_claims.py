@@ -136,3 +136,29 @@ def test_wind_mass_error_and_horizontal_gust() -> None:
         e = _event(v, 10.0)
         assert e["peak_abs_m"][2] < 0.1 * e["peak_abs_m"][0]
         assert 0.01 <= e["peak_norm_m"] <= 0.1
+
+
+def test_tilt_limited_flight_config_rides_a_horizontal_gust() -> None:
+    """The flight-config shape of DESIGN.md s6: 45-degree tilt, thrust within [0.1, 2] m g,
+    the pulse as a horizontal gust, outer loops at 50 Hz, quadrotor followers. The limits are
+    hit, the anti-windup keeps the settling short, and no vehicle tilts past the limit."""
+    from quadlink.config import LimitsConfig, Rates
+
+    base = load_scenario(PAPER, followers="quadrotor")
+    s = replace(
+        base,
+        duration_s=70.0,
+        rates=Rates(50.0, 1000.0, 1000.0),
+        limits=LimitsConfig(np.radians(45.0), 0.1, 2.0),
+        disturbances=replace(base.disturbances, pulse_axes=(1.0, 1.0, 0.0)),
+    )
+    m = metrics_document(simulate(s))
+    assert not m["diverged"]
+    lead = m["vehicles"]["leader"]
+    assert _event(lead, 50.0)["peak_norm_m"] <= 0.2
+    for v in _followers(m):
+        e = _event(v, 10.0)
+        assert e["peak_norm_m"] <= 0.2
+        assert e["settle_s"] is not None and e["settle_s"] <= 3.0
+        assert v["limit_active_s"]["tilt"] > 0.0
+        assert v["max_tilt_rad"] <= np.radians(45.0) + 0.1

@@ -60,3 +60,19 @@ def test_time_going_backwards_is_refused() -> None:
     law.update(1.0, np.zeros(3), np.zeros(3))
     with pytest.raises(ValueError, match="backwards"):
         law.update(0.5, np.zeros(3), np.zeros(3))
+
+
+def test_attitude_rise_with_its_differentiator_by_hand() -> None:
+    from quadlink.control import AttitudeRise
+
+    law = AttitudeRise(PAPER.attitude, td_r=1.0)  # gamma 50, delta 50, Ks 10, beta 4 on roll
+    eta_d = np.array([0.1, 0.0, 0.0])
+    out = law.update(0.0, eta_d, np.zeros(3), np.zeros(3))
+    # t = 0: x1 = eta_d, x2 = 0, e2(0) = 0 + 50 * 0.1 = 5, tau = 0
+    assert np.all(out == 0.0)
+    out = law.update(0.001, eta_d, np.array([0.001, 0.0, 0.0]), np.array([0.5, 0.0, 0.0]))
+    # The TD is on its switching curve (x1 = target, x2 = 0): it stays. e1 = 0.099,
+    # de1/dt = 0 - 0.5, e2 = -0.5 + 50 * 0.099 = 4.45; (Ks+1)(e2 - e2(0)) = 11 * -0.55 = -6.05;
+    # integral = 0.001 * (11 * 50 * 4.45 + 4 tanh 4.45) = 2.45149890 -> tau = -3.59850110
+    assert law.x2[0] == pytest.approx([0.0, 0.0, 0.0])
+    assert out[0, 0] == pytest.approx(-3.59850110, abs=1e-7)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
@@ -19,22 +20,38 @@ F = TypeVar("F", bound=Callable[..., Any])
 # numba's on-disk cache checks only the timestamp of a function's own file, so a kernel whose
 # callee changed in another module would load stale machine code. Keying the cache folder
 # on the text of every module that holds kernels makes any edit start a fresh cache.
-_KERNEL_DIRS = ("quadlink/control", "quadlink/sim", "sitl_mock")
+_KERNEL_FILES = (
+    "quadlink/control/*.py",
+    "quadlink/sim/engine.py",
+    "sitl_mock/dynamics.py",
+    "sitl_mock/disturbances.py",
+    "sitl_mock/vehicle.py",
+)
+_KEEP_CACHES = 4
 
 
 def _source_digest() -> str:
     root = Path(__file__).resolve().parents[2]
     h = hashlib.sha256()
-    for d in _KERNEL_DIRS:
-        for f in sorted((root / d).glob("*.py")):
+    for pattern in _KERNEL_FILES:
+        for f in sorted(root.glob(pattern)):
             h.update(f.name.encode())
             h.update(f.read_bytes())
     return h.hexdigest()[:16]
 
 
 def _cache_dir() -> str:
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return str(Path(base) / "quadlink" / f"numba-{_source_digest()}")
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "quadlink"
+    here = base / f"numba-{_source_digest()}"
+    try:  # keep the few most recent caches; older sources will not come back often
+        old = sorted(base.glob("numba-*"), key=lambda p: p.stat().st_mtime, reverse=True)
+        for stale in [p for p in old if p != here][_KEEP_CACHES - 1 :]:
+            shutil.rmtree(stale, ignore_errors=True)
+        here.mkdir(parents=True, exist_ok=True)
+        os.utime(here)
+    except OSError:
+        pass
+    return str(here)
 
 
 _njit: Any

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from ._clock import Clock
 from ._kernel import kernel
 from .differentiator import td_step, wrap_pi
 from .pd import pd_step
@@ -93,12 +94,12 @@ class AttitudeRise:
         self.e2_0 = np.zeros((n, 3))
         self.x1 = np.zeros((n, 3))
         self.x2 = np.zeros((n, 3))
-        self._t_prev: float | None = None
+        self.clock = Clock("attitude RISE")
 
     def reset(self) -> None:
         self.integral[:] = 0.0
         self.x2[:] = 0.0
-        self._t_prev = None
+        self.clock.reset()
 
     def update(
         self, t: float, eta_d: Array, eta: Array, eta_dot: Array, residual: Array | None = None
@@ -107,14 +108,12 @@ class AttitudeRise:
         eta_d = np.ascontiguousarray(eta_d, dtype=np.float64).reshape(self.n, 3)
         eta = np.ascontiguousarray(eta, dtype=np.float64).reshape(self.n, 3)
         eta_dot = np.ascontiguousarray(eta_dot, dtype=np.float64).reshape(self.n, 3)
-        if self._t_prev is None:
+        dt = self.clock.step(t)
+        if dt is None:  # the differentiator starts on the setpoint, at rest
             self.x1[:] = eta_d
             self.x2[:] = 0.0
             self.e2_0[:] = -eta_dot + self.gains.lam * wrap_pi(eta_d - eta)
             dt = 0.0
-        else:
-            dt = t - self._t_prev
-        self._t_prev = t
         g = self.gains
         res = (
             np.zeros((self.n, 3))

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from ._clock import Clock
 from ._kernel import kernel
 
 Array = NDArray[np.float64]
@@ -45,20 +46,20 @@ class TrackingDifferentiator:
         self.n = n
         self.x1 = np.zeros((n, 3))
         self.x2 = np.zeros((n, 3))
-        self._t_prev: float | None = None
+        self.clock = Clock("tracking differentiator")
 
     def reset(self) -> None:
-        self._t_prev = None
+        self.clock.reset()
         self.x1[:] = 0.0
         self.x2[:] = 0.0
 
     def update(self, t: float, target: Array) -> tuple[Array, Array]:
         """Returns (x1, x2): the tracked signal and its derivative estimate, (n, 3) each."""
         target = np.ascontiguousarray(target, dtype=np.float64).reshape(self.n, 3)
-        if self._t_prev is None:
+        dt = self.clock.step(t)
+        if dt is None:
             self.x1[:] = target
             self.x2[:] = 0.0
         else:
-            td_step(self.x1, self.x2, target, self.r, t - self._t_prev)
-        self._t_prev = t
+            td_step(self.x1, self.x2, target, self.r, dt)
         return self.x1, self.x2

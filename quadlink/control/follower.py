@@ -10,14 +10,14 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from ._clock import Clock
 from ._kernel import kernel
+from .constants import GRAVITY
 from .inverter import Bound, invert, limit_thrust_vector
 from .ismc import IsmcGains, ismc_step
 from .leader import Limits
 
 Array = NDArray[np.float64]
-
-GRAVITY = 9.81
 
 
 @kernel
@@ -102,21 +102,18 @@ class FollowerIsmc:
         self.hover_thrust_n = np.ascontiguousarray(hover_thrust_n, dtype=np.float64).reshape(n)
         self.p_hat = np.zeros((n, 3))
         self.residual = np.zeros((n, 3))
-        self._t_prev: float | None = None
+        self.clock = Clock("ISMC")
 
     def reset(self) -> None:
         self.p_hat[:] = 0.0
         self.residual[:] = 0.0
-        self._t_prev = None
+        self.clock.reset()
 
     def update(
         self, t: float, e: Array, e_dot: Array, yaw_d: Array
     ) -> tuple[Array, Array, Array, Array, Array]:
         """See ``follower_ismc_outer``: (eta_d, u [N], accel, v before limits, flags)."""
-        dt = 0.0 if self._t_prev is None else t - self._t_prev
-        if dt < 0.0:
-            raise ValueError(f"ISMC time went backwards: {self._t_prev} -> {t}")
-        self._t_prev = t
+        dt = self.clock.step(t) or 0.0
         g, lim = self.gains, self.limits
         return follower_ismc_outer(
             self.p_hat,

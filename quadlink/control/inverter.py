@@ -22,8 +22,6 @@ Bound = float | Array  # a thrust bound [N]: one for all vehicles, or one each (
 TILT_LIMITED = 1
 THRUST_LIMITED = 2
 
-NO_TILT_LIMIT = np.pi
-
 
 @kernel
 def limit_thrust_vector(v: Array, tilt_max: float, u_min: Bound, u_max: Bound) -> tuple[Array, Array]:

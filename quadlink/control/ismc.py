@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from ._clock import Clock
 from ._kernel import kernel
 
 Array = NDArray[np.float64]
@@ -66,17 +67,14 @@ class Ismc:
         self.gains = gains
         self.n = n
         self.p_hat = np.zeros((n, 3))
-        self._t_prev: float | None = None
+        self.clock = Clock("ISMC")
 
     def reset(self) -> None:
         self.p_hat[:] = 0.0
-        self._t_prev = None
+        self.clock.reset()
 
     def update(self, t: float, e: Array, e_dot: Array, residual: Array | None = None) -> Array:
-        dt = 0.0 if self._t_prev is None else t - self._t_prev
-        if dt < 0.0:
-            raise ValueError(f"ISMC time went backwards: {self._t_prev} -> {t}")
-        self._t_prev = t
+        dt = self.clock.step(t) or 0.0
         e = np.ascontiguousarray(e, dtype=np.float64).reshape(self.n, 3)
         e_dot = np.ascontiguousarray(e_dot, dtype=np.float64).reshape(self.n, 3)
         res = (

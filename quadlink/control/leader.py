@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from ._clock import Clock
 from ._kernel import kernel
 from .inverter import Bound, invert, limit_thrust_vector
 from .pd import pd_step
@@ -18,13 +19,11 @@ from .rise import RiseGains, rise_step
 
 Array = NDArray[np.float64]
 
-GRAVITY = 9.81
-
 
 @dataclass(frozen=True)
 class Limits:
-    """What the vehicle may be asked for: tilt from vertical [rad] (>= pi: none) and
-    total thrust [N]."""
+    """What the vehicle may be asked for: tilt from vertical [rad] (pi/2: any tilt, never
+    thrust pointing down) and total thrust [N]."""
 
     tilt_max: float
     thrust_min: float
@@ -90,23 +89,21 @@ class LeaderRise:
         self.integral = np.zeros((n, 3))
         self.e2_0 = np.zeros((n, 3))
         self.residual = np.zeros((n, 3))
-        self._t_prev: float | None = None
+        self.clock = Clock("leader RISE")
 
     def reset(self) -> None:
         self.integral[:] = 0.0
         self.residual[:] = 0.0
-        self._t_prev = None
+        self.clock.reset()
 
     def update(self, t: float, e1: Array, e1_dot: Array, yaw_d: Array) -> tuple[Array, Array, Array, Array]:
         """See ``leader_rise_outer``; the first call after reset() fixes e2(0)."""
         e1 = np.ascontiguousarray(e1, dtype=np.float64).reshape(self.n, 3)
         e1_dot = np.ascontiguousarray(e1_dot, dtype=np.float64).reshape(self.n, 3)
-        if self._t_prev is None:
+        dt = self.clock.step(t)
+        if dt is None:
             self.e2_0[:] = e1_dot + self.gains.lam * e1
             dt = 0.0
-        else:
-            dt = t - self._t_prev
-        self._t_prev = t
         g, lim = self.gains, self.limits
         return leader_rise_outer(
             self.integral,

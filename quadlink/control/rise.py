@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from ._clock import Clock
 from ._kernel import kernel
 
 Array = NDArray[np.float64]
@@ -84,24 +85,20 @@ class Rise:
         self.n = n
         self.integral = np.zeros((n, 3))
         self.e2_0 = np.zeros((n, 3))
-        self._t_prev: float | None = None
+        self.clock = Clock("RISE")
 
     def reset(self) -> None:
         self.integral[:] = 0.0
         self.e2_0[:] = 0.0
-        self._t_prev = None
+        self.clock.reset()
 
     def update(self, t: float, e1: Array, e1_dot: Array, residual: Array | None = None) -> Array:
         e1 = np.ascontiguousarray(e1, dtype=np.float64).reshape(self.n, 3)
         e1_dot = np.ascontiguousarray(e1_dot, dtype=np.float64).reshape(self.n, 3)
-        if self._t_prev is None:
+        dt = self.clock.step(t)
+        if dt is None:
             self.e2_0[:] = e1_dot + self.gains.lam * e1
             dt = 0.0
-        else:
-            dt = t - self._t_prev
-            if dt < 0.0:
-                raise ValueError(f"RISE time went backwards: {self._t_prev} -> {t}")
-        self._t_prev = t
         res = (
             np.zeros((self.n, 3))
             if residual is None

@@ -326,9 +326,9 @@ def run_steps(
                 for j in range(12):
                     if not np.isfinite(x[i, j]):
                         return NOT_FINITE, k, i
-                for j in range(3):
-                    if abs(s.err[i, j]) > c.diverge_error:
-                        return ERROR_TOO_LARGE, k, i
+                e = s.err[i]
+                if e[0] * e[0] + e[1] * e[1] + e[2] * e[2] > c.diverge_error * c.diverge_error:
+                    return ERROR_TOO_LARGE, k, i
         rk4_quad(x[:nq], t, h, u, tau, loads_quad, plant)
         if nq < n:
             rk4_point_mass(x[nq:], t, h, s.a_cmd, loads_point)

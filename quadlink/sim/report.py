@@ -6,11 +6,10 @@ from typing import Any
 
 import numpy as np
 
+from quadlink.control.constants import GRAVITY
 from quadlink.metrics import vehicle_metrics
 
 from .runner import SimResult
-
-GRAVITY = 9.81
 
 
 def tilt_of(result: SimResult, row: int) -> np.ndarray:
@@ -37,6 +36,9 @@ def metrics_document(result: SimResult) -> dict[str, Any]:
             settle_threshold_m=s.metrics.settle_threshold_m,
             tilt=tilt_of(result, i),
             att_err=result.att_err[:, i] if role == "leader" else None,
+            leads=s.disturbances.event_leads(),
+            flags=result.flags[:, i],
+            dt=float(result.t[1] - result.t[0]) if result.t.size > 1 else None,
         )
     return {
         "controller": s.controller,

@@ -1,7 +1,9 @@
 """Speed of the offline simulator (issue 2's targets). Run: python benchmarks/bench_sim.py
 
 Prints, for the paper scenario at 1 kHz: wall time and real-time factor with (a) point-mass
-followers, (b) quadrotor followers, and (c) a batch of 100 randomized scenarios at 2 kHz.
+followers, (b) quadrotor followers, and a batch of 100 randomized scenarios (mass +-30 %, wind,
+disturbance amplitude) at 2 kHz with (c) the paper's point-mass followers and (d) quadrotor
+followers (seven quadrotors a scenario).
 Compilation is excluded (kernels are compiled once and cached on disk) and reported apart.
 """
 
@@ -50,26 +52,21 @@ def main() -> None:
         )
         for _ in range(args.batch)
     ]
-    s = replace(base, rates=Rates(outer_hz=1000.0, attitude_hz=2000.0, plant_hz=2000.0))
-    r = simulate(s, variations=variations, record_hz=10.0)
-    rows.append(
-        _row(
-            f"(c) batch of {args.batch}, 2 kHz, mass +-30 %",
-            s.duration_s * args.batch,
-            r.wall_s,
-            "< 60 s wall",
-        )
-    )
-    rows[-1][1] = f"{args.batch} x {s.duration_s:g}"
+    fast = Rates(outer_hz=1000.0, attitude_hz=2000.0, plant_hz=2000.0)
+    diverged = []
+    for label, fol in (("(c)", "point-mass"), ("(d)", "quadrotor")):
+        s = replace(base, rates=fast, followers_model=fol)
+        r = simulate(s, variations=variations, record_hz=10.0)
+        name = f"{label} batch of {args.batch}, 2 kHz, {fol} followers"
+        rows.append(_row(name, s.duration_s * args.batch, r.wall_s, "< 60 s wall"))
+        rows[-1][1] = f"{args.batch} x {s.duration_s:g}"
+        diverged.append(f"{label}: {r.diverged_reason or 'none diverged'}")
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
     for k, row in enumerate(rows):
         print("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)))
         if k == 0:
             print("  ".join("-" * w for w in widths))
-    print(
-        f"\nfirst call (compile or load cached kernels): {compile_s:.1f} s; "
-        f"batch diverged: {r.diverged} {r.diverged_reason}"
-    )
+    print(f"\nfirst call (compile or load cached kernels): {compile_s:.1f} s; batches: {'; '.join(diverged)}")
     del warm
 
 

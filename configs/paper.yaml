@@ -34,6 +34,8 @@ airframe:                   # Section 4; thrust_coeff and rotor_speed_max are ou
   # leaves a one-way rotor; the paper's model has no rotor level. Reversible (3D) rotors,
   # f = K_T w |w|, fly it as printed. Set false to see what one-way rotors make of it.
   rotors_reversible: true
+  airmode: true             # collective thrust may move to make room for torque (the paper
+                            # has no rotor level: this leaves the torques the most room)
 
 reference:                  # Eq. (64)
   kind: line

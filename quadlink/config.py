@@ -172,6 +172,7 @@ class AirframeConfig:
     thrust_coeff: float = 1.5e-6
     rotor_speed_max_rad_s: float = 2582.0
     rotors_reversible: bool = False
+    airmode: bool = False
 
 
 @dataclass(frozen=True)
@@ -415,6 +416,7 @@ def _airframe(node: _Node) -> AirframeConfig:
         thrust_coeff=node.number("thrust_coeff", d.thrust_coeff, positive=True),
         rotor_speed_max_rad_s=node.number("rotor_speed_max_rad_s", d.rotor_speed_max_rad_s, positive=True),
         rotors_reversible=node.boolean("rotors_reversible", d.rotors_reversible),
+        airmode=node.boolean("airmode", d.airmode),
     )
     node.finish()
     return a

@@ -118,12 +118,13 @@ PERSONALITIES: dict[str, type[Personality]] = {"px4": PX4, "ardupilot": ArduPilo
 
 @dataclass
 class Setpoint:
-    kind: str  # "attitude", "position", "torque"
+    kind: str  # "attitude", "rates", "position", "torque"
     t: float  # simulated time it arrived
     eta_enu_flu: tuple[float, float, float] = (0.0, 0.0, 0.0)
     thrust: float = 0.0  # normalized
     pos_enu: tuple[float, float, float] = (0.0, 0.0, 0.0)
     torque: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rates_flu: tuple[float, float, float] = (0.0, 0.0, 0.0)  # body rates, rad/s
     echo_ms: int = 0
 
 
@@ -269,6 +270,8 @@ class Autopilot:
             return POSITION, {"target": sp.pos_enu}
         if sp.kind == "torque":
             return TORQUE, {"torque": sp.torque, "thrust": self.thrust_n(sp.thrust)}
+        if sp.kind == "rates":
+            return ATTITUDE, {"rates": sp.rates_flu, "thrust": self.thrust_n(sp.thrust)}
         ap_climb = self.personality.name == "ardupilot" and not int(self.params["GUID_OPTIONS"]) & 8
         if ap_climb:
             climb = (sp.thrust - 0.5) * 2.0 * self.params["PILOT_SPEED_UP"]
@@ -279,19 +282,25 @@ class Autopilot:
 def setpoint_from_attitude_target(msg: object, t: float) -> Setpoint | None:
     """SET_ATTITUDE_TARGET -> Setpoint, or None if it is nonsense (counted by the caller).
 
-    The quaternion rotates LOCAL_NED into BODY_FRD. Body rates are not tracked by this
-    simulator: a setpoint that ignores the attitude (type_mask bit 7) is refused.
+    The quaternion rotates LOCAL_NED into BODY_FRD. With the attitude ignored (type_mask
+    bit 7) the body rates are the setpoint, all three of them (ArduPilot's rule: all used or
+    all ignored); the vehicle integrates them into the attitude its companion loop tracks.
     """
     q = [float(c) for c in msg.q]  # type: ignore[attr-defined]
     thrust = float(msg.thrust)  # type: ignore[attr-defined]
     type_mask = int(msg.type_mask)  # type: ignore[attr-defined]
     if not all(math.isfinite(c) for c in [*q, thrust]) or not 0.0 <= thrust <= 1.0:
         return None
+    echo = int(msg.time_boot_ms)  # type: ignore[attr-defined]
     if type_mask & 0x80:  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
-        return None
+        rates = [float(msg.body_roll_rate), float(msg.body_pitch_rate), float(msg.body_yaw_rate)]  # type: ignore[attr-defined]
+        if type_mask & 0x07 or not all(math.isfinite(r) and abs(r) <= 20.0 for r in rates):
+            return None
+        flu = (rates[0], -rates[1], -rates[2])
+        return Setpoint("rates", t, rates_flu=flu, thrust=thrust, echo_ms=echo)
     norm = math.sqrt(sum(c * c for c in q))
     if abs(norm - 1.0) > 1e-3:
         return None
     r = frames.rot_of_quat(np.array(q) / norm)
     eta = frames.euler_ned_frd_to_enu_flu(*frames.euler_of(r))
-    return Setpoint("attitude", t, eta_enu_flu=eta, thrust=thrust, echo_ms=int(msg.time_boot_ms))  # type: ignore[attr-defined]
+    return Setpoint("attitude", t, eta_enu_flu=eta, thrust=thrust, echo_ms=echo)

@@ -49,6 +49,7 @@ class Airframe(NamedTuple):
     thrust_coeff: float = 1.5e-6
     rotor_speed_max: float = 2582.0
     reversible: bool = False
+    airmode: bool = False
 
     @property
     def rotor_thrust_max(self) -> float:
@@ -72,6 +73,7 @@ class PlantParams(NamedTuple):
     yaw_per_thrust: Array  # (n,) m: k_c / K_T, yaw torque per newton of rotor thrust
     rotor_min: Array  # (n,) N
     rotor_max: Array  # (n,) N
+    airmode: Array  # (n,) 1.0: collective thrust may move to make room for torque
 
 
 def plant_params(
@@ -92,6 +94,7 @@ def plant_params(
         yaw_per_thrust=np.array([a.torque_coeff / a.thrust_coeff for a in airframes]),
         rotor_min=np.array([a.rotor_thrust_min for a in airframes]),
         rotor_max=np.array([a.rotor_thrust_max for a in airframes]),
+        airmode=np.array([1.0 if a.airmode else 0.0 for a in airframes]),
     )
 
 
@@ -114,9 +117,9 @@ def mix(thrust: Array, torque: Array, p: PlantParams) -> tuple[Array, Array, Arr
     rotors produce for a command, (u (n,), tau (n, 3), saturated (n,) as 0/1).
 
     Rotor order as in Eq. (7): tau1 = d (f2 - f4), tau2 = d (f3 - f1),
-    tau3 = c (-f1 + f2 - f3 + f4). Like an airmode mixer, collective thrust moves (within
-    the rotors' range) so that all three torques fit; where they cannot, roll and pitch are
-    kept first (scaled down only if no thrust makes them fit) and yaw gets what is left.
+    tau3 = c (-f1 + f2 - f3 + f4). Roll and pitch come first, yaw gets what is left. With
+    ``airmode`` the collective thrust moves (within the rotors' range) so that the torques
+    fit; without it the collective is kept and the torques are scaled into the room left.
     """
     n = thrust.shape[0]
     u_out = np.empty(n)
@@ -132,9 +135,13 @@ def mix(thrust: Array, torque: Array, p: PlantParams) -> tuple[Array, Array, Arr
         b = torque[i, 1] / (2.0 * d)
         y = torque[i, 2] / (4.0 * c)
         spread = max(abs(a), abs(b))
-        rp_whole = 2.0 * spread <= fmax - fmin
+        want = min(max(thrust[i] / 4.0, fmin), fmax)
+        # Airmode moves the collective to make room for torque; without it (PX4's default)
+        # the collective stays as commanded and roll/pitch get what room it leaves.
+        room = fmax - fmin if p.airmode[i] else 2.0 * min(want - fmin, fmax - want)
+        rp_whole = 2.0 * spread <= room
         if not rp_whole:
-            k = (fmax - fmin) / (2.0 * spread)
+            k = room / (2.0 * spread)
             a *= k
             b *= k
             spread *= k
@@ -142,8 +149,9 @@ def mix(thrust: Array, torque: Array, p: PlantParams) -> tuple[Array, Array, Arr
         o1, o2, o3, o4 = -b - y, a + y, b - y, -a + y
         lo = fmin - min(min(o1, o2), min(o3, o4))
         hi = fmax - max(max(o1, o2), max(o3, o4))
-        want = thrust[i] / 4.0
-        if lo <= hi:  # noqa: SIM108 (the else branch needs its comment)
+        if not p.airmode[i]:
+            base = want
+        elif lo <= hi:
             base = min(max(want, lo), hi)
         else:
             # Yaw cannot fit whole: centre the collective between the two yaw bounds, which
@@ -162,7 +170,7 @@ def mix(thrust: Array, torque: Array, p: PlantParams) -> tuple[Array, Array, Arr
         f[3] += y_sat
         # What came through whole is passed on exactly: recomputing it from f would add
         # rounding noise that the controllers' anti-windup would read as saturation.
-        thrust_whole = base == want
+        thrust_whole = base == thrust[i] / 4.0
         yaw_whole = y_sat == y
         sat[i] = 0.0 if (rp_whole and thrust_whole and yaw_whole) else 1.0
         u_out[i] = thrust[i] if thrust_whole else f[0] + f[1] + f[2] + f[3]

@@ -122,5 +122,13 @@ def body_rates_flu(roll: float, pitch: float, euler_rates: Array) -> Array:
     return np.array([d_roll - sp * d_yaw, cr * d_pitch + sr * cp * d_yaw, -sr * d_pitch + cr * cp * d_yaw])
 
 
+def euler_rates_of(roll: float, pitch: float, rates_flu: tuple[float, float, float]) -> Array:
+    """Euler-angle rates from body rates: paper Eq. (5)."""
+    sr, cr = math.sin(roll), math.cos(roll)
+    cp, tp = math.cos(pitch), math.tan(pitch)
+    p, q, r = rates_flu
+    return np.array([p + sr * tp * q + cr * tp * r, cr * q - sr * r, (sr * q + cr * r) / cp])
+
+
 def rates_flu_to_frd(rates: Array) -> Array:
     return np.array([rates[0], -rates[1], -rates[2]], dtype=np.float64)

@@ -53,6 +53,9 @@ from .vehicle import (
 )
 
 EARTH_RADIUS = 6378137.0
+LAND_SPEED_HIGH = 1.5  # m/s above LAND_ALT
+LAND_SPEED = 0.7  # m/s below it
+LAND_ALT = 5.0  # m
 MAX_RATE_HZ = 250.0
 
 # Default streams [Hz], close to what PX4 SITL's onboard link and ArduPilot SITL send.
@@ -212,6 +215,7 @@ class Fleet:
         self._control: list[tuple[int, dict[str, object]]] = [(IDLE, {}) for _ in range(n)]
         self._by_link = {id(v.link): v for v in self.links}
         self._kin_cache: dict[int, tuple[int, _Kin]] = {}
+        self._after_ack: list[bytes] = []
         # Compile (or load) the physics kernels now, not inside the first paced tick.
         advance(0.0, 0, self.h, self.state, self.companion, self.pos_gains, self.plant, self.loads)
 
@@ -332,11 +336,13 @@ class Fleet:
         s.mode[i] = mode
         if mode == POSITION:
             if "land" in what:
-                # Descend where it is; the position loop's gain sets the speed (~0.5 m/s).
+                # Descend where it is: fast high up, slowly for the last metres (PX4's
+                # MPC_LAND_ALT / MPC_LAND_SPEED, ArduPilot's LAND_SPEED_HIGH / LAND_SPEED).
                 if changed:
                     s.pos_target[i] = s.x[i, 0:3]
-                s.pos_target[i, 2] = s.x[i, 2] - 1.05
-                s.vel_target[i] = 0.0
+                height = s.x[i, 2] - s.ground_z[i]
+                s.pos_target[i, 2] = s.x[i, 2]
+                s.vel_target[i] = (0.0, 0.0, -(LAND_SPEED_HIGH if height > LAND_ALT else LAND_SPEED))
             elif "target" in what:
                 x, y, z = what["target"]  # type: ignore[misc]
                 if not math.isnan(x):
@@ -347,6 +353,14 @@ class Fleet:
             elif changed:  # hold where it is
                 s.pos_target[i] = s.x[i, 0:3]
                 s.vel_target[i] = 0.0
+        elif mode == ATTITUDE and "rates" in what:
+            if changed:
+                s.sp_eta[i] = s.x[i, 6:9]
+            s.sp_eta[i] += (
+                frames.euler_rates_of(float(s.sp_eta[i, 0]), float(s.sp_eta[i, 1]), what["rates"])
+                * self.tick_s
+            )  # type: ignore[arg-type]
+            s.sp_thrust[i] = what["thrust"]  # type: ignore[assignment]
         elif mode in (ATTITUDE, CLIMB_RATE):
             s.sp_eta[i] = what["eta"]  # type: ignore[assignment]
             if mode == ATTITUDE:
@@ -407,6 +421,9 @@ class Fleet:
         elif c == mav.MAV_CMD_NAV_LAND:
             result = ap.set_mode(ap.personality.land, self.t, landed) if ap.armed else DENIED
         self._ack(v, m, c, result)
+        for data in self._after_ack:
+            self._send(v, data)
+        self._after_ack.clear()
 
     def _set_mode(self, ap: Autopilot, base: int, main: float, sub: float, landed: bool) -> int:
         if not base & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED or not math.isfinite(main):
@@ -441,10 +458,11 @@ class Fleet:
         if not math.isfinite(msg_id):
             return DENIED
         mid = int(msg_id)
+        # Sent after the COMMAND_ACK, as PX4 does.
         if mid == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            self._send(v, self._autopilot_version(v))
+            self._after_ack.append(self._autopilot_version(v))
         elif mid in MSG_NAMES:
-            self._send(v, self._telemetry(v, MSG_NAMES[mid]))
+            self._after_ack.append(self._telemetry(v, MSG_NAMES[mid]))
         else:
             return UNSUPPORTED
         return ACCEPTED

@@ -60,6 +60,7 @@ def test_step_by_step_equals_fused_loop(followers: str) -> None:
         a.thrust_coeff,
         a.rotor_speed_max_rad_s,
         a.rotors_reversible,
+        a.airmode,
     )
     nq = 7 if quad else 1
     p = plant_params([af] * nq)

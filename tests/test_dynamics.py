@@ -67,11 +67,11 @@ def test_mixer_reproduces_a_feasible_command() -> None:
 
 
 def test_mixer_stays_within_rotor_limits_and_keeps_roll_pitch_first() -> None:
-    p = _params(1)  # one-way rotors, 0..10 N, arm 0.2 m
+    p = _params(1, airmode=True)  # one-way rotors, 0..10 N, arm 0.2 m
     rng = np.random.default_rng(4)
     thrust = rng.uniform(0.0, 50.0, 500)
     torque = rng.uniform(-3.0, 3.0, (500, 3))
-    u, tau, sat = mix(thrust, torque, plant_params([Airframe()] * 500))
+    u, tau, sat = mix(thrust, torque, plant_params([Airframe(airmode=True)] * 500))
     # Recover rotor thrusts from Eq. (7) and check them against the limits.
     d, c = 0.2, 3.1e-7 / 1.5e-6
     m = np.array([[1, 1, 1, 1], [0, d, 0, -d], [-d, 0, d, 0], [-c, c, -c, c]], dtype=float)
@@ -86,9 +86,18 @@ def test_mixer_stays_within_rotor_limits_and_keeps_roll_pitch_first() -> None:
 
 def test_mixer_raises_thrust_to_make_torque_at_idle() -> None:
     # At zero collective, a one-way rotor set can only make torque by adding thrust.
-    u, tau, sat = mix(np.array([0.0]), np.array([[0.4, 0.0, 0.0]]), _params(1))
+    u, tau, sat = mix(np.array([0.0]), np.array([[0.4, 0.0, 0.0]]), _params(1, airmode=True))
     assert tau[0, 0] == pytest.approx(0.4)
     assert u[0] > 0.0 and sat[0] == 1.0
+
+
+def test_without_airmode_the_collective_is_kept() -> None:
+    # PX4's default: at 1 N collective (0.25 N a rotor) roll gets at most 2 d 0.25 = 0.1 N m.
+    u, tau, sat = mix(np.array([1.0, 6.5]), np.array([[0.4, 0.0, 0.0], [0.1, 0.0, 0.0]]), _params(2))
+    assert u == pytest.approx([1.0, 6.5])
+    assert tau[0] == pytest.approx([0.1, 0.0, 0.0])
+    assert tau[1] == pytest.approx([0.1, 0.0, 0.0])
+    assert list(sat) == [1.0, 0.0]
 
 
 def test_reversible_rotors_make_torque_without_thrust() -> None:

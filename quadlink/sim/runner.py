@@ -72,6 +72,7 @@ def _airframe(s: Scenario) -> Airframe:
         a.thrust_coeff,
         a.rotor_speed_max_rad_s,
         a.rotors_reversible,
+        a.airmode,
     )
 
 

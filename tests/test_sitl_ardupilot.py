@@ -1,0 +1,86 @@
+"""An ArduPilot-personality vehicle over TCP, driven as a pymavlink script drives Copter."""
+
+from collections.abc import Iterator
+
+import pytest
+from sitl_client import Client, quat_ned
+
+from sitl_mock.harness import free_base_port, running_fleet
+from sitl_mock.server import FleetConfig
+
+GUIDED, LAND = 4, 9
+LEVEL = quat_ned(0, 0, 0)
+
+
+@pytest.fixture
+def copter() -> Iterator[Client]:
+    base = free_base_port(1, "ardupilot")
+    with running_fleet(FleetConfig(n=1, personality="ardupilot", base_port=base, speedup=4.0)):
+        client = Client(f"tcp:127.0.0.1:{base}")
+        hb = client.wait("HEARTBEAT")
+        assert hb.autopilot == 3  # MAV_AUTOPILOT_ARDUPILOTMEGA
+        yield client
+        client.close()
+
+
+def test_guided_attitude_flight_with_guid_options_8(copter: Client) -> None:
+    c = copter
+    assert c.ap_mode(GUIDED) == 0
+    assert c.wait("HEARTBEAT", lambda m: m.custom_mode == GUIDED).custom_mode == GUIDED
+    assert c.param_set("GUID_OPTIONS", 8) == 8
+    assert c.arm() == 0
+    c.stream(LEVEL, 0.4, 1.0)  # throttle 0.4 > real hover 0.36: climbs
+    pos = c.latest["LOCAL_POSITION_NED"]
+    assert pos.z < -1.0 and pos.vz < -0.5
+    assert c.ap_mode(LAND) == 0
+    c.wait("STATUSTEXT", lambda m: "disarmed" in m.text, timeout=30)
+    c.pump(0.3)
+    assert not c.latest["HEARTBEAT"].base_mode & 128
+    assert c.latest["LOCAL_POSITION_NED"].z == pytest.approx(0.0, abs=0.01)
+
+
+def test_hover_throttle_is_not_what_the_parameter_says(copter: Client) -> None:
+    c = copter
+    c.conn.mav.param_request_read_send(1, 1, b"MOT_THST_HOVER", -1)
+    assert c.wait("PARAM_VALUE", lambda m: m.param_id == "MOT_THST_HOVER").param_value == pytest.approx(0.39)
+    c.ap_mode(GUIDED)
+    c.param_set("GUID_OPTIONS", 8)
+    c.arm()
+    c.stream(LEVEL, 0.42, 0.5)  # get off the ground
+
+    def accel(throttle: float) -> float:
+        c.stream(LEVEL, throttle, 0.3)
+        a = c.latest["LOCAL_POSITION_NED"]
+        c.stream(LEVEL, throttle, 0.5)
+        b = c.latest["LOCAL_POSITION_NED"]
+        return (b.vz - a.vz) / ((b.time_boot_ms - a.time_boot_ms) / 1000.0)
+
+    # Vertical acceleration (NED, up is negative): the parameter's 0.39 climbs, 0.36 holds.
+    assert accel(0.39) == pytest.approx(-(0.39 / 0.36 - 1.0) * 9.81, abs=0.1)
+    assert accel(0.36) == pytest.approx(0.0, abs=0.1)
+
+
+def test_default_thrust_is_a_climb_rate(copter: Client) -> None:
+    c = copter
+    c.ap_mode(GUIDED)
+    assert c.arm() == 0
+    c.stream(LEVEL, 0.75, 2.0)  # 0.75 climbs at 1.25 m/s
+    assert c.latest["LOCAL_POSITION_NED"].vz == pytest.approx(-1.25, abs=0.1)
+    c.stream(LEVEL, 0.5, 1.5)  # 0.5 holds altitude
+    assert c.latest["LOCAL_POSITION_NED"].vz == pytest.approx(0.0, abs=0.1)
+
+
+def test_guid_timeout_levels_and_holds(copter: Client) -> None:
+    c = copter
+    c.ap_mode(GUIDED)
+    c.param_set("GUID_OPTIONS", 8)
+    c.arm()
+    c.stream(LEVEL, 0.40, 0.4)
+    tilted = quat_ned(0.2, 0.0, 0.0)
+    c.stream(tilted, 0.37, 0.3)
+    c.wait("STATUSTEXT", lambda m: "timeout" in m.text, timeout=5)  # GUID_TIMEOUT = 3 s
+    c.pump(2.5)
+    att = c.latest["ATTITUDE"]
+    assert abs(att.roll) < 0.03 and abs(att.pitch) < 0.03
+    assert abs(c.latest["LOCAL_POSITION_NED"].vz) < 0.2
+    assert c.latest["HEARTBEAT"].base_mode & 128

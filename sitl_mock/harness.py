@@ -25,12 +25,15 @@ def free_base_port(n: int, personality: str = "px4", host: str = "127.0.0.1") ->
 
     rng = random.Random()
     for _ in range(200):
-        base = rng.randrange(20000, 60000 - 10 * n - 50)
+        base = rng.randrange(20000, 60000 - 10 * n - 4100)
         if personality == "ardupilot":
             ports = [(socket.SOCK_STREAM, base + 10 * i) for i in range(n)]
         else:
             ports = [(socket.SOCK_DGRAM, base + i) for i in range(n)]
             ports += [(socket.SOCK_DGRAM, base + 40 + i) for i in range(n)]
+            ports += [(socket.SOCK_DGRAM, base + 4030 + i) for i in range(n)] + [
+                (socket.SOCK_DGRAM, base + 10)
+            ]
         if all(_free(kind, p, host) for kind, p in ports):
             return base
     raise RuntimeError("no free block of ports found")

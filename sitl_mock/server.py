@@ -143,12 +143,22 @@ class VehicleLink:
             self.mav.signing.sign_outgoing = True
             self.mav.signing.timestamp = int(time.time() - 1420070400) * 100000
         listen, remote = cfg.endpoint_ports(i)
+        self.links: list[UdpLink | TcpServerLink]
         if cfg.personality == "ardupilot":
-            self.link: UdpLink | TcpServerLink = TcpServerLink((cfg.host, listen))
-            self.endpoint = f"tcp:{cfg.host}:{self.link.local[1]}"
+            self.links = [TcpServerLink((cfg.host, listen))]
+            self.endpoint = f"tcp:{cfg.host}:{self.links[0].local[1]}"
         else:
-            self.link = UdpLink((cfg.host, listen), (cfg.host, remote))
-            self.endpoint = f"udp {cfg.host}:{self.link.local[1]} -> {cfg.host}:{remote}"
+            # PX4 SITL has two links an instance: the offboard API's (14540 + i) and the
+            # ground station's, which every instance sends to 14550 from 18570 + i.
+            base = cfg.base_port or 14540
+            self.links = [
+                UdpLink((cfg.host, listen), (cfg.host, remote)),
+                UdpLink((cfg.host, base + 4030 + i), (cfg.host, base + 10)),
+            ]
+            self.endpoint = (
+                f"udp {cfg.host}:{self.links[0].local[1]} -> {cfg.host}:{remote} "
+                f"(ground station link {cfg.host}:{self.links[1].local[1]} -> {cfg.host}:{base + 10})"
+            )
         up, down = cfg.faults[i] if cfg.faults else (NONE, NONE)
         rng = np.random.default_rng([cfg.seed, i])
         self.up = FaultyPipe(up, rng)
@@ -213,7 +223,7 @@ class Fleet:
         self.behind_reported = 0.0
         self.lockstep_timeouts = 0
         self._control: list[tuple[int, dict[str, object]]] = [(IDLE, {}) for _ in range(n)]
-        self._by_link = {id(v.link): v for v in self.links}
+        self._by_link = {id(link): v for v in self.links for link in v.links}
         self._kin_cache: dict[int, tuple[int, _Kin]] = {}
         self._after_ack: list[bytes] = []
         # Compile (or load) the physics kernels now, not inside the first paced tick.
@@ -225,7 +235,8 @@ class Fleet:
 
     def close(self) -> None:
         for v in self.links:
-            v.link.close()
+            for link in v.links:
+                link.close()
 
     def __enter__(self) -> Fleet:
         return self
@@ -281,9 +292,10 @@ class Fleet:
             self._poll(0.002)
 
     def _poll(self, timeout: float) -> None:
-        readable, _, _ = select.select([v.link for v in self.links], [], [], max(0.0, timeout))
+        links = [link for v in self.links for link in v.links]
+        readable, _, _ = select.select(links, [], [], max(0.0, timeout))
         for link in readable:
-            self._receive(self._by_link[id(link)])
+            self._receive_from(self._by_link[id(link)], link)
 
     def tick(self) -> None:
         """One telemetry tick: inputs, autopilot, physics, telemetry."""
@@ -307,7 +319,11 @@ class Fleet:
         self._send_telemetry()
 
     def _receive(self, v: VehicleLink) -> None:
-        for data in v.link.recv():
+        for link in v.links:
+            self._receive_from(v, link)
+
+    def _receive_from(self, v: VehicleLink, link: UdpLink | TcpServerLink) -> None:
+        for data in link.recv():
             if self.cfg.lockstep:
                 self._note_answers(v, data)
             v.down.push(self.t, data)
@@ -384,8 +400,14 @@ class Fleet:
             v.counters.not_for_us += 1
             return
         handler = _HANDLERS.get(m.get_type())
-        if handler is not None:
+        if handler is None:
+            return
+        try:
             handler(self, v, m)
+        except (ValueError, TypeError, OverflowError, AttributeError, KeyError):
+            # A decodable message with values no handler expected (NaN where an integer
+            # goes, an out-of-range enum, ...): counted, never fatal for the vehicle.
+            v.counters.nonsense += 1
 
     def _ack(self, v: VehicleLink, m: Any, command: int, result: int) -> None:
         self._send(
@@ -404,7 +426,7 @@ class Fleet:
             params[6] = float(m.z)
         result = UNSUPPORTED
         if c == mav.MAV_CMD_COMPONENT_ARM_DISARM:
-            result = ap.arm(params[0] >= 0.5, landed, force=int(params[1]) == 21196)
+            result = ap.arm(params[0] >= 0.5, landed, force=params[1] == 21196.0)
         elif c == mav.MAV_CMD_DO_SET_MODE:
             result = self._set_mode(ap, int(params[0]), params[1], params[2], landed)
         elif c == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
@@ -547,7 +569,8 @@ class Fleet:
 
     def _flush(self, v: VehicleLink) -> None:
         for data in v.up.pop_due(self.t):
-            v.link.send(data)
+            for link in v.links:
+                link.send(data)
             if self.cfg.lockstep:
                 for m in _peek(data):
                     if m.get_type() == "LOCAL_POSITION_NED":

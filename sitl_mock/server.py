@@ -215,6 +215,7 @@ class Fleet:
         self.links = [VehicleLink(self, i) for i in range(n)]
         self.rng = np.random.default_rng([cfg.seed, 99])
         self.t = 0.0
+        self.steps = 0
         self.h = 1.0 / cfg.physics_hz
         self.steps_per_tick = max(1, round(cfg.physics_hz / cfg.tick_hz))
         self.tick_s = self.steps_per_tick * self.h
@@ -305,7 +306,7 @@ class Fleet:
                 for m in v.decode(data):
                     self._handle(v, m)
         self._apply_autopilots()
-        self.t = advance(
+        advance(
             self.t,
             self.steps_per_tick,
             self.h,
@@ -315,6 +316,10 @@ class Fleet:
             self.plant,
             self.loads,
         )
+        # Time is a count of physics steps: summing h would drift off the millisecond grid
+        # that time_boot_ms, rates and fault windows are read on.
+        self.steps += self.steps_per_tick
+        self.t = self.steps * self.h
         self.ticks += 1
         self._send_telemetry()
 

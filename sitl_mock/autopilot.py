@@ -46,6 +46,7 @@ class Personality:
     true_hover = 0.5
     modes: ClassVar[dict[str, int]] = {}
     params: ClassVar[dict[str, float]] = {}
+    bounds: ClassVar[dict[str, tuple[float, float]]] = {}
     offboard = "OFFBOARD"
     hold = "AUTO.LOITER"
     land = "AUTO.LAND"
@@ -82,6 +83,12 @@ class PX4(Personality):
         "SYS_AUTOSTART": 10015.0,
         "MAV_SYS_ID": 1.0,
     }
+    bounds: ClassVar[dict[str, tuple[float, float]]] = {
+        "COM_OF_LOSS_T": (0.0, 60.0),
+        "COM_OBL_RC_ACT": (0.0, 5.0),
+        "MPC_THR_HOVER": (0.1, 0.8),
+        "MIS_TAKEOFF_ALT": (0.0, 100.0),
+    }
 
 
 class ArduPilot(Personality):
@@ -103,9 +110,15 @@ class ArduPilot(Personality):
         "GUID_OPTIONS": 0.0,
         "GUID_TIMEOUT": 3.0,
         "MOT_THST_HOVER": 0.39,
-        "PILOT_SPEED_UP": 2.5,
-        "WPNAV_SPEED_UP": 2.5,
+        "PILOT_SPEED_UP": 250.0,  # cm/s
+        "WPNAV_SPEED_UP": 250.0,
         "SYSID_THISMAV": 1.0,
+    }
+    bounds: ClassVar[dict[str, tuple[float, float]]] = {
+        "GUID_OPTIONS": (0.0, 255.0),
+        "GUID_TIMEOUT": (0.1, 5.0),
+        "MOT_THST_HOVER": (0.125, 0.6875),
+        "PILOT_SPEED_UP": (50.0, 500.0),
     }
     offboard = "GUIDED"
     hold = "LOITER"
@@ -274,7 +287,7 @@ class Autopilot:
             return ATTITUDE, {"rates": sp.rates_flu, "thrust": self.thrust_n(sp.thrust)}
         ap_climb = self.personality.name == "ardupilot" and not int(self.params["GUID_OPTIONS"]) & 8
         if ap_climb:
-            climb = (sp.thrust - 0.5) * 2.0 * self.params["PILOT_SPEED_UP"]
+            climb = (sp.thrust - 0.5) * 2.0 * self.params["PILOT_SPEED_UP"] / 100.0
             return CLIMB_RATE, {"eta": sp.eta_enu_flu, "climb": climb}
         return ATTITUDE, {"eta": sp.eta_enu_flu, "thrust": self.thrust_n(sp.thrust)}
 

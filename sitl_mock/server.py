@@ -144,6 +144,7 @@ class VehicleLink:
             self.mav.signing.timestamp = int(time.time() - 1420070400) * 100000
         listen, remote = cfg.endpoint_ports(i)
         self.links: list[UdpLink | TcpServerLink]
+        self.datagrams = cfg.personality != "ardupilot"
         if cfg.personality == "ardupilot":
             self.links = [TcpServerLink((cfg.host, listen))]
             self.endpoint = f"tcp:{cfg.host}:{self.links[0].local[1]}"
@@ -170,6 +171,13 @@ class VehicleLink:
         self.answered_ms = -1  # newest telemetry stamp a setpoint has echoed
 
     def decode(self, data: bytes) -> list[Any]:
+        if self.datagrams:
+            # A UDP datagram holds whole packets: a truncated one must not swallow the start
+            # of the next datagram, as it would in a byte stream.
+            self.mav.buf = bytearray()
+            self.mav.buf_index = 0
+            self.mav.expected_length = mav.HEADER_LEN_V1 + 2
+            self.mav.have_prefix_error = False
         before = self.mav.signing.reject_count if self.mav.signing.secret_key else 0
         msgs = self.mav.parse_buffer(data) or []
         if self.mav.signing.secret_key:
@@ -516,11 +524,13 @@ class Fleet:
                 self._param_value(v, ap, names, k)
             return
         value = float(m.param_value)
-        if pid in names and math.isfinite(value):
+        lo, hi = ap.personality.bounds.get(pid, (-math.inf, math.inf))
+        if pid in names and math.isfinite(value) and lo <= value <= hi:
             ap.params[pid] = value
-            self._param_value(v, ap, names, names.index(pid))
         elif pid in names:
-            v.counters.nonsense += 1
+            v.counters.nonsense += 1  # out of range: refused, the old value is reported back
+        if pid in names:
+            self._param_value(v, ap, names, names.index(pid))
 
     def _param_value(self, v: VehicleLink, ap: Autopilot, names: list[str], k: int) -> None:
         self._send(

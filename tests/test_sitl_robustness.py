@@ -1,0 +1,207 @@
+"""Malformed input never stops a vehicle; lockstep runs are reproducible to the bit; the
+command line starts, prints its endpoints and stops cleanly."""
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mav
+from sitl_client import Client, quat_ned
+
+from sitl_mock.harness import free_base_port, running_fleet
+from sitl_mock.server import Fleet, FleetConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _valid_packets(rng: np.random.Generator, n: int) -> list[bytes]:
+    enc = mav.MAVLink(None, srcSystem=255, srcComponent=190)
+    makers = [
+        lambda: enc.command_long_encode(1, 1, int(rng.integers(0, 600)), 0, *rng.normal(0, 1e3, 7)),
+        lambda: enc.set_attitude_target_encode(
+            0,
+            1,
+            1,
+            int(rng.integers(0, 256)),
+            list(rng.normal(0, 2, 4)),
+            *rng.normal(0, 50, 3),
+            float(rng.normal(0.5, 2)),
+        ),
+        lambda: enc.param_set_encode(1, 1, b"COM_OF_LOSS_T", float(rng.normal(0, 1e6)), 9),
+        lambda: enc.set_mode_encode(1, int(rng.integers(0, 256)), int(rng.integers(0, 2**32))),
+        lambda: enc.set_position_target_local_ned_encode(
+            0, 1, 1, int(rng.integers(0, 30)), 0, *rng.normal(0, 1e4, 11)
+        ),
+        lambda: enc.set_actuator_control_target_encode(
+            0, int(rng.integers(0, 3)), 1, 1, list(rng.normal(0, 3, 8))
+        ),
+        lambda: enc.timesync_encode(int(rng.integers(0, 2**62)), int(rng.integers(0, 2**62))),
+    ]
+    return [bytes(makers[int(rng.integers(len(makers)))]().pack(enc)) for _ in range(n)]
+
+
+def _mutate(rng: np.random.Generator, p: bytes) -> bytes:
+    b = bytearray(p)
+    kind = int(rng.integers(5))
+    if kind == 0 and b:  # flip bits
+        for _ in range(int(rng.integers(1, 4))):
+            b[int(rng.integers(len(b)))] ^= 1 << int(rng.integers(8))
+    elif kind == 1:  # truncate
+        b = b[: int(rng.integers(len(b)))]
+    elif kind == 2:  # random bytes
+        b = bytearray(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8).tobytes())
+    elif kind == 3 and len(b) > 5:  # unknown message id
+        b[7:10] = bytes(rng.integers(0, 256, 3, dtype=np.uint8).tobytes())
+    return bytes(b)
+
+
+def test_fuzz_100k_packets_then_it_still_flies() -> None:
+    rng = np.random.default_rng(11)
+    base = free_base_port(1)
+    fleet = Fleet(FleetConfig(n=1, base_port=base, speedup=4.0), log=lambda _s: None)
+    stop = threading.Event()
+    try:
+        v = fleet.links[0]
+        valid = _valid_packets(rng, 20000)
+        sent = 0
+        while sent < 100_000:
+            for _ in range(1000):
+                p = valid[int(rng.integers(len(valid)))]
+                v.down.push(fleet.t, p if rng.random() < 0.3 else _mutate(rng, p))
+                sent += 1
+            fleet.tick()
+        c = v.counters
+        assert c.bad_data > 10_000 and c.received > 10_000 and c.nonsense > 100
+        assert np.all(np.isfinite(fleet.state.x))
+        # The same vehicle, now running on its sockets, still flies for a clean client.
+        thread = threading.Thread(target=fleet.run, args=(stop.is_set,), daemon=True)
+        thread.start()
+        cl = Client(f"udpin:127.0.0.1:{base}")
+        cl.wait("HEARTBEAT")
+        fleet.autopilots[0].armed = False  # whatever the fuzz left it in
+        fleet.autopilots[0].mode = "AUTO.LOITER"
+        assert cl.arm() == 0
+        cl.stream(quat_ned(0, 0, 0), 0.6, 0.5)
+        assert cl.px4_mode(6) == 0
+        cl.stream(quat_ned(0, 0, 0), 0.6, 0.5)
+        assert cl.latest["LOCAL_POSITION_NED"].vz < -0.5
+        cl.close()
+    finally:
+        stop.set()
+        if "thread" in locals():
+            thread.join(timeout=10)
+        fleet.close()
+
+
+def test_fuzzed_vehicle_keeps_answering_over_udp() -> None:
+    rng = np.random.default_rng(12)
+    base = free_base_port(1)
+    with running_fleet(FleetConfig(n=1, base_port=base, speedup=2.0)) as fleet:
+        c = Client(f"udpin:127.0.0.1:{base}")
+        c.wait("HEARTBEAT")
+        port = fleet.links[0].links[0].local[1]
+        for p in _valid_packets(rng, 3000):
+            c.conn.port.sendto(_mutate(rng, p), ("127.0.0.1", port))
+        assert c.command(512, 148) == 0
+        assert fleet.links[0].counters.bad_data > 100
+        c.close()
+
+
+def _lockstep_flight() -> np.ndarray:
+    """A minimal client answering each telemetry stamp in lockstep; returns the trajectory."""
+    base = free_base_port(1)
+    cfg = FleetConfig(n=1, base_port=base, lockstep=True, lockstep_hz=50.0, noise_pos_m=0.01, seed=3)
+    traj = []
+    with running_fleet(cfg):
+        c = Client(f"udpin:127.0.0.1:{base}")
+        # The first telemetry reaches us when the fleet gives up waiting for an answer (1 s);
+        # from then on every stamp is answered and the run is paced by this loop alone.
+        c.wait("LOCAL_POSITION_NED", timeout=5)
+        t_end = 6000
+        while True:
+            m = c.conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=2.0)
+            assert m is not None, "lockstep stalled"
+            if m.time_boot_ms > t_end:
+                break
+            traj.append((m.time_boot_ms, m.x, m.y, m.z, m.vz))
+            # A position-hold law on the reported state: thrust from the altitude error.
+            altitude_error, climb_rate = 2.0 + m.z, -m.vz  # hold 2 m up (NED z is down)
+            thrust = float(np.clip(0.5 + 0.1 * altitude_error - 0.2 * climb_rate, 0.0, 1.0))
+            q = quat_ned(0.05 * np.sin(m.time_boot_ms / 500.0), 0.0, 0.0)
+            c.attitude(q, thrust, echo_ms=m.time_boot_ms)
+            # Commands at fixed simulated times, so both runs do the same thing at the same time.
+            if m.time_boot_ms == 200:
+                c.conn.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+            if m.time_boot_ms == 1600:  # the stream has run for more than a second
+                c.conn.mav.command_long_send(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)
+        c.close()
+    return np.array(traj)
+
+
+def test_lockstep_is_reproducible_to_the_bit() -> None:
+    first = _lockstep_flight()
+    load = subprocess.Popen([sys.executable, "-c", "while True: pass"])  # the other core, busy
+    try:
+        second = _lockstep_flight()
+    finally:
+        load.kill()
+        load.wait()
+    # Contact is made when the fleet first gives up waiting (wall clock); from the first stamp
+    # both runs saw, every reported state is the same to the last bit.
+    common = np.intersect1d(first[:, 0], second[:, 0])
+    assert common.size > 250 and common[0] < 200
+    a = first[np.isin(first[:, 0], common)]
+    b = second[np.isin(second[:, 0], common)]
+    assert np.array_equal(a, b)
+    assert a[-1, 3] == pytest.approx(-2.0, abs=0.3)  # it flew, and held 2 m
+
+
+def test_command_line_prints_endpoints_and_stops_on_sigterm(tmp_path: Path) -> None:
+    base = free_base_port(3)
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    p = subprocess.Popen(
+        [sys.executable, "-m", "sitl_mock", "--vehicles", "3", "--base-port", str(base)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    try:
+        lines = [p.stdout.readline() for _ in range(4)]  # type: ignore[union-attr]
+        assert "3 px4 vehicle(s)" in lines[0]
+        for i in range(3):
+            assert (
+                f"vehicle {i} (sysid {i + 1}): udp 127.0.0.1:{base + 40 + i} -> 127.0.0.1:{base + i}"
+                in lines[i + 1]
+            )
+        c = Client(f"udpin:127.0.0.1:{base + 2}", sysid=3)
+        assert c.wait("HEARTBEAT").autopilot == 12
+        c.close()
+        time.sleep(0.2)
+        p.send_signal(signal.SIGTERM)
+        out, _ = p.communicate(timeout=20)
+        assert p.returncode == 0
+        assert "stopped at t =" in out
+    finally:
+        if p.poll() is None:
+            p.kill()
+
+
+def test_command_line_errors_are_one_line() -> None:
+    for args, expected in (
+        (["--faults", "loss=3"], "--faults: loss=3"),
+        (["--signing-key", "zz"], "--signing-key"),
+        (["--vehicles", "0"], "--vehicles"),
+    ):
+        p = subprocess.run(
+            [sys.executable, "-m", "sitl_mock", *args], cwd=ROOT, capture_output=True, text=True, timeout=60
+        )
+        assert p.returncode == 2
+        assert p.stderr.count("\n") == 1 and expected in p.stderr and "Traceback" not in p.stderr

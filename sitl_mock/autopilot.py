@@ -173,6 +173,13 @@ class Autopilot:
 
     # ------------------------------------------------------------------ inputs
     def on_setpoint(self, sp: Setpoint) -> None:
+        if sp.kind in ("attitude", "rates") and math.isnan(sp.thrust):  # throttle ignored
+            prev = self.setpoint
+            sp.thrust = (
+                prev.thrust
+                if prev is not None and not math.isnan(prev.thrust)
+                else self.personality.true_hover
+            )
         self.setpoint = sp
         self.stream.append(sp.t)
 
@@ -295,14 +302,18 @@ class Autopilot:
 def setpoint_from_attitude_target(msg: object, t: float) -> Setpoint | None:
     """SET_ATTITUDE_TARGET -> Setpoint, or None if it is nonsense (counted by the caller).
 
-    The quaternion rotates LOCAL_NED into BODY_FRD. With the attitude ignored (type_mask
-    bit 7) the body rates are the setpoint, all three of them (ArduPilot's rule: all used or
-    all ignored); the vehicle integrates them into the attitude its companion loop tracks.
+    The quaternion rotates LOCAL_NED into BODY_FRD and must be unit length within 1e-3
+    (ArduPilot's rule). With the attitude ignored (type_mask bit 7) the body rates are the
+    setpoint, all three of them (all used or all ignored); the vehicle integrates them into
+    the attitude its companion loop tracks. With the throttle ignored (bit 6) the last thrust
+    is kept.
     """
     q = [float(c) for c in msg.q]  # type: ignore[attr-defined]
     thrust = float(msg.thrust)  # type: ignore[attr-defined]
     type_mask = int(msg.type_mask)  # type: ignore[attr-defined]
-    if not all(math.isfinite(c) for c in [*q, thrust]) or not 0.0 <= thrust <= 1.0:
+    if type_mask & 0x40:  # ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE: keep the last thrust
+        thrust = 0.5
+    elif not (math.isfinite(thrust) and 0.0 <= thrust <= 1.0):
         return None
     echo = int(msg.time_boot_ms)  # type: ignore[attr-defined]
     if type_mask & 0x80:  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
@@ -310,10 +321,14 @@ def setpoint_from_attitude_target(msg: object, t: float) -> Setpoint | None:
         if type_mask & 0x07 or not all(math.isfinite(r) and abs(r) <= 20.0 for r in rates):
             return None
         flu = (rates[0], -rates[1], -rates[2])
-        return Setpoint("rates", t, rates_flu=flu, thrust=thrust, echo_ms=echo)
-    norm = math.sqrt(sum(c * c for c in q))
-    if abs(norm - 1.0) > 1e-3:
-        return None
-    r = frames.rot_of_quat(np.array(q) / norm)
-    eta = frames.euler_ned_frd_to_enu_flu(*frames.euler_of(r))
-    return Setpoint("attitude", t, eta_enu_flu=eta, thrust=thrust, echo_ms=echo)
+        sp = Setpoint("rates", t, rates_flu=flu, thrust=thrust, echo_ms=echo)
+    else:
+        norm = math.sqrt(sum(c * c for c in q))
+        if not math.isfinite(norm) or abs(norm - 1.0) > 1e-3:
+            return None
+        r = frames.rot_of_quat(np.array(q) / norm)
+        eta = frames.euler_ned_frd_to_enu_flu(*frames.euler_of(r))
+        sp = Setpoint("attitude", t, eta_enu_flu=eta, thrust=thrust, echo_ms=echo)
+    if type_mask & 0x40:
+        sp.thrust = math.nan  # filled in from the previous setpoint by on_setpoint
+    return sp

@@ -4,15 +4,13 @@ import time
 from collections.abc import Callable, Iterator
 
 import pytest
+from mavsdk import ComponentType, Configuration, Mavsdk
+from mavsdk.plugins.action import Action
+from mavsdk.plugins.offboard import Attitude, Offboard
+from mavsdk.plugins.telemetry import Telemetry
 
-mavsdk = pytest.importorskip("mavsdk")
-from mavsdk import ComponentType, Configuration, Mavsdk  # noqa: E402
-from mavsdk.plugins.action import Action  # noqa: E402
-from mavsdk.plugins.offboard import Attitude, Offboard  # noqa: E402
-from mavsdk.plugins.telemetry import Telemetry  # noqa: E402
-
-from sitl_mock.harness import free_base_port, running_fleet  # noqa: E402
-from sitl_mock.server import FleetConfig  # noqa: E402
+from sitl_mock.harness import free_base_port, running_fleet
+from sitl_mock.server import FleetConfig
 
 
 def _until(cond: Callable[[], bool], timeout: float, what: str) -> None:

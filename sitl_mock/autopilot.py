@@ -47,6 +47,9 @@ class Personality:
     modes: ClassVar[dict[str, int]] = {}
     params: ClassVar[dict[str, float]] = {}
     bounds: ClassVar[dict[str, tuple[float, float]]] = {}
+    int_params: ClassVar[frozenset[str]] = frozenset()
+    sysid_param = "MAV_SYS_ID"
+    version = 1 << 24 | 14 << 16  # reported in AUTOPILOT_VERSION: 1.14
     offboard = "OFFBOARD"
     hold = "AUTO.LOITER"
     land = "AUTO.LAND"
@@ -88,7 +91,10 @@ class PX4(Personality):
         "COM_OBL_RC_ACT": (0.0, 5.0),
         "MPC_THR_HOVER": (0.1, 0.8),
         "MIS_TAKEOFF_ALT": (0.0, 100.0),
+        "SYS_AUTOSTART": (0.0, 9999999.0),
+        "MAV_SYS_ID": (1.0, 250.0),
     }
+    int_params: ClassVar[frozenset[str]] = frozenset({"COM_OBL_RC_ACT", "SYS_AUTOSTART", "MAV_SYS_ID"})
 
 
 class ArduPilot(Personality):
@@ -119,7 +125,14 @@ class ArduPilot(Personality):
         "GUID_TIMEOUT": (0.1, 5.0),
         "MOT_THST_HOVER": (0.125, 0.6875),
         "PILOT_SPEED_UP": (50.0, 500.0),
+        "WPNAV_SPEED_UP": (10.0, 1000.0),
+        "SYSID_THISMAV": (1.0, 255.0),
     }
+    int_params: ClassVar[frozenset[str]] = frozenset(
+        {"GUID_OPTIONS", "PILOT_SPEED_UP", "WPNAV_SPEED_UP", "SYSID_THISMAV"}
+    )
+    sysid_param = "SYSID_THISMAV"
+    version = 4 << 24 | 5 << 16  # Copter 4.5
     offboard = "GUIDED"
     hold = "LOITER"
     land = "LAND"
@@ -158,9 +171,11 @@ class Autopilot:
     failsafe: str = ""
     _landed_since: float | None = None
     _takeoff_alt: float = TAKEOFF_ALT
+    _stream_start: float | None = None
+    _takeoff_target: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
-        self.params = {**self.personality.params, **self.params}
+        self.params = {**self.personality.params, **self.params, self.personality.sysid_param: self.row + 1.0}
         self.mode = self.personality.hold if self.personality.name == "px4" else "STABILIZE"
 
     # ------------------------------------------------------------------ what it reports
@@ -173,6 +188,11 @@ class Autopilot:
 
     # ------------------------------------------------------------------ inputs
     def on_setpoint(self, sp: Setpoint) -> None:
+        if not self.stream or sp.t - self.stream[-1] >= 0.5:
+            self._stream_start = sp.t  # a new stream (the first, or after a gap)
+        if self.failsafe == "guided timeout":
+            self.failsafe = ""  # Copter resumes on the next target
+            self.say(6, "Guided: setpoints resumed")
         if sp.kind in ("attitude", "rates") and math.isnan(sp.thrust):  # throttle ignored
             prev = self.setpoint
             sp.thrust = (
@@ -184,14 +204,20 @@ class Autopilot:
         self.stream.append(sp.t)
 
     def streaming(self, t: float) -> bool:
-        """PX4's rule: setpoints for more than a second at more than 2 Hz, the last one fresh."""
-        recent = [x for x in self.stream if t - x <= 1.0]
-        return len(recent) >= 3 and t - recent[-1] < 0.5 and recent[-1] - recent[0] >= 0.5
+        """PX4's rule: an unbroken stream (no gap of 0.5 s or more: faster than 2 Hz) that
+        started more than a second ago, its last setpoint fresh."""
+        last = self.stream[-1] if self.stream else None
+        return (
+            last is not None
+            and self._stream_start is not None
+            and t - last < 0.5
+            and t - self._stream_start > 1.0
+        )
 
     def arm(self, on: bool, landed: bool, force: bool = False) -> int:
         if on == self.armed:
             return ACCEPTED
-        if on and not landed and not force:
+        if not landed and not force:  # arming or disarming in the air needs the force code
             return DENIED
         self.armed = on
         self._landed_since = None
@@ -221,10 +247,12 @@ class Autopilot:
         self._takeoff_alt = (
             alt if alt > 0.0 and math.isfinite(alt) else self.params.get("MIS_TAKEOFF_ALT", 2.5)
         )
-        self.setpoint = Setpoint("position", t, pos_enu=(math.nan, math.nan, self._takeoff_alt))
+        self._takeoff_target = (math.nan, math.nan, self._takeoff_alt)
         if self.personality.name == "px4":
             self.mode = "AUTO.TAKEOFF"
             self.say(6, "Takeoff")
+        else:  # ArduPilot climbs in GUIDED until a new target arrives
+            self.setpoint = Setpoint("position", t, pos_enu=self._takeoff_target)
         return ACCEPTED
 
     # ------------------------------------------------------------------ the clock
@@ -283,7 +311,9 @@ class Autopilot:
         sp = self.setpoint
         if self.mode in ("AUTO.LAND", "LAND"):
             return POSITION, {"land": True}
-        offboard = self.mode in ("OFFBOARD", "GUIDED", "GUIDED_NOGPS", "AUTO.TAKEOFF")
+        if self.mode == "AUTO.TAKEOFF" and self._takeoff_target is not None:
+            return POSITION, {"target": self._takeoff_target}  # streamed setpoints wait
+        offboard = self.mode in ("OFFBOARD", "GUIDED", "GUIDED_NOGPS")
         if not offboard or sp is None or self.failsafe:
             return POSITION, {"hold": True}
         if sp.kind == "position":

@@ -66,6 +66,11 @@ def config_from_args(args: argparse.Namespace) -> Any:
     if "spawn_enu" in kw and len(kw["spawn_enu"]) != n:
         raise QuadlinkError(f"--vehicles {n}: the scenario places {len(kw['spawn_enu'])} vehicles")
     kw["n"] = n
+    if not (0 < args.lockstep_hz <= 250.0 and (250.0 / args.lockstep_hz).is_integer()):
+        raise QuadlinkError(
+            f"--lockstep-hz: expected a rate that divides the 250 Hz tick evenly (50, 125, 250, ...), "
+            f"got {args.lockstep_hz:g}"
+        )
     if not args.speedup > 0:
         raise QuadlinkError(f"--speedup: expected a factor > 0, got {args.speedup}")
     key = None

@@ -51,8 +51,12 @@ def euler_of(r: Array) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
-def _wrap(a: float) -> float:
+def wrap(a: float) -> float:
+    """An angle in [-pi, pi)."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+_wrap = wrap
 
 
 def euler_enu_flu_to_ned_frd(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:

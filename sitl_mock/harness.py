@@ -30,7 +30,7 @@ def free_base_port(n: int, personality: str = "px4", host: str = "127.0.0.1") ->
             ports = [(socket.SOCK_STREAM, base + 10 * i) for i in range(n)]
         else:
             ports = [(socket.SOCK_DGRAM, base + i) for i in range(n)]
-            ports += [(socket.SOCK_DGRAM, base + 40 + i) for i in range(n)]
+            ports += [(socket.SOCK_DGRAM, base + max(40, n) + i) for i in range(n)]
             ports += [(socket.SOCK_DGRAM, base + 4030 + i) for i in range(n)] + [
                 (socket.SOCK_DGRAM, base + 10)
             ]
@@ -53,12 +53,14 @@ def running_fleet(cfg: FleetConfig) -> Iterator[Fleet]:
             errors.append(exc)
 
     thread = threading.Thread(target=run, name="sitl-mock", daemon=True)
-    thread.start()
     try:
+        thread.start()
         yield fleet
     finally:
         stop.set()
         thread.join(timeout=10.0)
+        if thread.is_alive():  # closing sockets under a live loop would only add noise
+            raise RuntimeError("sitl-mock fleet thread did not stop within 10 s")
         fleet.close()
     if errors:
         raise errors[0]

@@ -37,6 +37,8 @@ class UdpLink:
                 continue  # an ICMP error from an earlier send; nothing to read
             if addr not in self.peers:
                 self.peers.append(addr)
+                if len(self.peers) > 8:  # keep the default remote and the newest talkers
+                    del self.peers[1]
             out.append(data)
 
     def send(self, data: bytes) -> None:
@@ -62,6 +64,7 @@ class TcpServerLink:
         self.server.setblocking(False)
         self.local = self.server.getsockname()
         self.clients: list[socket.socket] = []
+        self.pending: dict[socket.socket, bytearray] = {}
 
     def fileno(self) -> int:
         return self.server.fileno()
@@ -75,6 +78,7 @@ class TcpServerLink:
             conn.setblocking(False)
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self.clients.append(conn)
+            self.pending[conn] = bytearray()
 
     def recv(self) -> list[bytes]:
         self._accept()
@@ -94,12 +98,21 @@ class TcpServerLink:
         return out
 
     def send(self, data: bytes) -> None:
+        # Whole packets only: what the socket does not take now waits in a per-client buffer
+        # (a half-sent packet would corrupt the stream); a client that falls 1 MB behind is
+        # dropped, as a saturated serial link would drop it.
         for c in list(self.clients):
+            buf = self.pending[c]
+            buf += data
             try:
-                c.sendall(data)
+                sent = c.send(buf)
             except (BlockingIOError, InterruptedError):
-                pass  # a slow client loses telemetry, as a saturated serial link would
+                sent = 0
             except OSError:
+                self._drop(c)
+                continue
+            del buf[:sent]
+            if len(buf) > 1 << 20:
                 self._drop(c)
 
     def _drop(self, c: socket.socket) -> None:
@@ -107,6 +120,7 @@ class TcpServerLink:
             c.close()
         if c in self.clients:
             self.clients.remove(c)
+        self.pending.pop(c, None)
 
     def close(self) -> None:
         for c in list(self.clients):

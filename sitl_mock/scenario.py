@@ -91,6 +91,12 @@ def load(path: str | Path, n: int | None) -> dict[str, Any]:
     out["home_lon_deg"] = _num(source, home, "lon_deg", 8.545594, "home.")
     out["home_alt_m"] = _num(source, home, "alt_m", 488.0, "home.")
     out["physics_hz"] = _num(source, data, "physics_hz", 2000.0, "")
+    if not (out["physics_hz"] >= 250.0 and (out["physics_hz"] / 250.0).is_integer()):
+        _fail(
+            source,
+            "physics_hz",
+            f"expected a multiple of 250 Hz (the telemetry tick), got {out['physics_hz']:g}",
+        )
     out["td_r"] = _num(source, data, "td_r", 20.0, "")
     out["seed"] = int(_num(source, data, "seed", 1, ""))
     companion = data.get("companion", "rise")

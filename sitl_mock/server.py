@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import select
+import struct
 import sys
 import time
 from collections.abc import Callable
@@ -105,8 +106,10 @@ class FleetConfig:
         """(vehicle listens, vehicle sends to) for PX4; (tcp port, 0) for ArduPilot."""
         if self.personality == "ardupilot":
             return (self.base_port or 5760) + 10 * i, 0
+        # PX4 SITL listens 40 ports above where it sends; above 40 vehicles the two ranges
+        # would overlap, so the listen range moves up to start after the last send port.
         base = self.base_port or 14540
-        return base + 40 + i, base + i
+        return base + max(40, self.n) + i, base + i
 
 
 class _Sink:
@@ -169,6 +172,11 @@ class VehicleLink:
         self.next_due = dict.fromkeys(DEFAULT_RATES, 0.0)
         self.released_stamp_ms = -1  # newest lockstep telemetry the client has been given
         self.answered_ms = -1  # newest telemetry stamp a setpoint has echoed
+        self.engaged = False  # a lockstep client answers this vehicle: wait for it
+        self.lockstep_packets: dict[bytes, int] = {}  # LOCAL_POSITION_NED in the up pipe -> stamp
+        self._peek = mav.MAVLink(None)
+        self._peek.robust_parsing = True
+        self.encode_errors = 0
 
     def decode(self, data: bytes) -> list[Any]:
         if self.datagrams:
@@ -193,6 +201,17 @@ class VehicleLink:
     def encode(self, send: Callable[..., None], *args: Any) -> bytes:
         send(*args)
         return self.sink.packets.pop()
+
+    def peek(self, data: bytes) -> list[Any]:
+        """Decode without touching the vehicle's codec (signatures, sequence numbers)."""
+        if self.datagrams:
+            self._peek.buf = bytearray()
+            self._peek.buf_index = 0
+            self._peek.expected_length = mav.HEADER_LEN_V1 + 2
+        try:
+            return [m for m in (self._peek.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+        except Exception:  # a broken packet is simply not an answer
+            return []
 
 
 class Fleet:
@@ -220,14 +239,27 @@ class Fleet:
         self.loads = cfg.loads or Loads(1e9, z, 0.0, z, np.zeros(0), 0.1, z, z.copy())
         personality = PERSONALITIES[cfg.personality]()
         self.autopilots = [Autopilot(i, personality, self.spawn[i], float(self.weight[i])) for i in range(n)]
-        self.links = [VehicleLink(self, i) for i in range(n)]
+        self.links: list[VehicleLink] = []
+        try:
+            for i in range(n):
+                self.links.append(VehicleLink(self, i))
+        except OSError:
+            self.close()  # release the ports already bound
+            raise
         self.rng = np.random.default_rng([cfg.seed, 99])
         self.t = 0.0
         self.steps = 0
         self.h = 1.0 / cfg.physics_hz
         self.steps_per_tick = max(1, round(cfg.physics_hz / cfg.tick_hz))
         self.tick_s = self.steps_per_tick * self.h
-        self.lockstep_every = max(1, round(cfg.physics_hz / cfg.lockstep_hz / self.steps_per_tick))
+        per_tick = cfg.physics_hz / cfg.tick_hz
+        per_period = cfg.tick_hz / cfg.lockstep_hz
+        if not (per_tick >= 1 and per_tick.is_integer() and per_period >= 1 and per_period.is_integer()):
+            raise ValueError(
+                f"physics {cfg.physics_hz:g} Hz, ticks {cfg.tick_hz:g} Hz and lockstep "
+                f"{cfg.lockstep_hz:g} Hz must divide one another evenly"
+            )
+        self.lockstep_every = round(per_period)
         self.ticks = 0
         self.behind_reported = 0.0
         self.lockstep_timeouts = 0
@@ -259,33 +291,42 @@ class Fleet:
 
     # ------------------------------------------------------------------ the loop
     def run(self, should_stop: Callable[[], bool], duration_s: float | None = None) -> None:
-        wall0 = time.perf_counter()
+        self._anchor = (time.perf_counter(), self.t)
         while not should_stop() and (duration_s is None or self.t < duration_s):
-            if self.cfg.lockstep and self.ticks % self.lockstep_every == 0 and self.ticks > 0:
+            boundary = self.ticks % self.lockstep_every == 0
+            if self.cfg.lockstep and boundary and any(v.engaged for v in self.links):
                 self._await_answers(should_stop)
+                self._anchor = (time.perf_counter(), self.t)
             self.tick()
-            if not self.cfg.lockstep:
-                self._pace(wall0)
+            if not (self.cfg.lockstep and any(v.engaged for v in self.links)):
+                self._pace()
 
-    def _pace(self, wall0: float) -> None:
-        target = wall0 + self.t / self.cfg.speedup
+    def _pace(self) -> None:
+        wall0, t0 = self._anchor
+        target = wall0 + (self.t - t0) / self.cfg.speedup
         while True:
             now = time.perf_counter()
             if now >= target:
                 break
             self._poll(min(target - now, 0.005))
         behind = time.perf_counter() - target
-        if behind > 0.1 and time.perf_counter() - self.behind_reported > 5.0:
-            self.behind_reported = time.perf_counter()
-            self.log(
-                f"sitl-mock: falling behind: simulated time runs slower than {self.cfg.speedup:g}x "
-                f"real time (t = {self.t:.1f} s, {behind:.2f} s behind)"
-            )
+        if behind > 0.1:
+            if time.perf_counter() - self.behind_reported > 5.0:
+                self.behind_reported = time.perf_counter()
+                self.log(
+                    f"sitl-mock: falling behind: simulated time runs slower than {self.cfg.speedup:g}x "
+                    f"real time (t = {self.t:.1f} s, {behind:.2f} s behind)"
+                )
+            # Start again from here rather than catch up in a burst clients would choke on.
+            self._anchor = (time.perf_counter(), self.t)
 
     def _await_answers(self, should_stop: Callable[[], bool]) -> None:
+        """Lockstep: read the links until every engaged vehicle has an answer to the newest
+        telemetry it released. Everything read here is applied at this boundary."""
         deadline = time.perf_counter() + self.cfg.lockstep_timeout_s
         while not should_stop():
-            waiting = [v for v in self.links if v.answered_ms < v.released_stamp_ms]
+            self._poll(0.0)
+            waiting = [v for v in self.links if v.engaged and v.answered_ms < v.released_stamp_ms]
             if not waiting:
                 return
             if time.perf_counter() > deadline:
@@ -293,10 +334,11 @@ class Fleet:
                 names = ", ".join(str(v.sysid - 1) for v in waiting)
                 self.log(
                     f"sitl-mock: lockstep: no setpoint answering t = {waiting[0].released_stamp_ms} ms "
-                    f"from vehicle(s) {names} within {self.cfg.lockstep_timeout_s:g} s; advancing"
+                    f"from vehicle(s) {names} within {self.cfg.lockstep_timeout_s:g} s; not waiting "
+                    "for them until they answer again"
                 )
                 for v in waiting:
-                    v.answered_ms = v.released_stamp_ms
+                    v.engaged = False
                 return
             self._poll(0.002)
 
@@ -309,7 +351,8 @@ class Fleet:
     def tick(self) -> None:
         """One telemetry tick: inputs, autopilot, physics, telemetry."""
         for v in self.links:
-            self._receive(v)
+            if not self.cfg.lockstep:  # in lockstep, links are read at period boundaries only
+                self._receive(v)
             for data in v.down.pop_due(self.t):
                 for m in v.decode(data):
                     self._handle(v, m)
@@ -343,12 +386,21 @@ class Fleet:
 
     def _note_answers(self, v: VehicleLink, data: bytes) -> None:
         # Peek at setpoints as they reach the socket (before the down-link faults), so that
-        # lockstep waits for the answer, not for its injected delay.
-        for m in _peek(data):
-            if m.get_type() in ("SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED") and getattr(
-                m, "target_system", v.sysid
-            ) in (0, v.sysid):
-                v.answered_ms = max(v.answered_ms, int(m.time_boot_ms))
+        # lockstep waits for the answer, not for its injected delay. Only an echo of the
+        # newest released stamp is an answer; garbage or a client's own clock is not.
+        for m in v.peek(data):
+            kind = m.get_type()
+            if getattr(m, "target_system", v.sysid) not in (0, v.sysid):
+                continue
+            if kind in ("SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED"):
+                stamp = int(m.time_boot_ms)
+            elif kind == "SET_ACTUATOR_CONTROL_TARGET":
+                stamp = int(m.time_usec) // 1000
+            else:
+                continue
+            if stamp == v.released_stamp_ms:
+                v.answered_ms = stamp
+                v.engaged = True
 
     # ------------------------------------------------------------------ autopilot -> physics
     def _apply_autopilots(self) -> None:
@@ -441,7 +493,7 @@ class Fleet:
         if c == mav.MAV_CMD_COMPONENT_ARM_DISARM:
             result = ap.arm(params[0] >= 0.5, landed, force=params[1] == 21196.0)
         elif c == mav.MAV_CMD_DO_SET_MODE:
-            result = self._set_mode(ap, int(params[0]), params[1], params[2], landed)
+            result = self._set_mode(ap, params[0], params[1], params[2], landed)
         elif c == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
             result = self._set_interval(v, params[0], params[1])
         elif c == mav.MAV_CMD_REQUEST_MESSAGE:
@@ -460,8 +512,10 @@ class Fleet:
             self._send(v, data)
         self._after_ack.clear()
 
-    def _set_mode(self, ap: Autopilot, base: int, main: float, sub: float, landed: bool) -> int:
-        if not base & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED or not math.isfinite(main):
+    def _set_mode(self, ap: Autopilot, base: float, main: float, sub: float, landed: bool) -> int:
+        if not (math.isfinite(base) and math.isfinite(main)):
+            return DENIED
+        if not int(base) & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
             return DENIED
         if ap.personality.name == "px4":
             custom = int(main) << 16 | (int(sub) << 24 if math.isfinite(sub) else 0)
@@ -524,6 +578,9 @@ class Fleet:
                 self._param_value(v, ap, names, k)
             return
         value = float(m.param_value)
+        integer_type = int(m.param_type) not in (mav.MAV_PARAM_TYPE_REAL32, mav.MAV_PARAM_TYPE_REAL64)
+        if integer_type and ap.personality.name == "px4":
+            value = float(struct.unpack("<i", struct.pack("<f", value))[0])  # PX4 sends ints bytewise
         lo, hi = ap.personality.bounds.get(pid, (-math.inf, math.inf))
         if pid in names and math.isfinite(value) and lo <= value <= hi:
             ap.params[pid] = value
@@ -533,17 +590,14 @@ class Fleet:
             self._param_value(v, ap, names, names.index(pid))
 
     def _param_value(self, v: VehicleLink, ap: Autopilot, names: list[str], k: int) -> None:
-        self._send(
-            v,
-            v.encode(
-                v.mav.param_value_send,
-                names[k].encode(),
-                ap.params[names[k]],
-                mav.MAV_PARAM_TYPE_REAL32,
-                len(names),
-                k,
-            ),
-        )
+        name = names[k]
+        value = ap.params[name]
+        kind = mav.MAV_PARAM_TYPE_REAL32
+        if name in ap.personality.int_params:
+            kind = mav.MAV_PARAM_TYPE_INT32
+            if ap.personality.name == "px4":  # the int's bytes in the float field
+                value = struct.unpack("<f", struct.pack("<i", round(value)))[0]
+        self._send(v, v.encode(v.mav.param_value_send, name.encode(), value, kind, len(names), k))
 
     def _timesync(self, v: VehicleLink, m: Any) -> None:
         if int(m.tc1) == 0:
@@ -558,7 +612,12 @@ class Fleet:
 
     def _position_target(self, v: VehicleLink, m: Any) -> None:
         values = (float(m.x), float(m.y), float(m.z))
-        if int(m.coordinate_frame) != mav.MAV_FRAME_LOCAL_NED or not all(math.isfinite(c) for c in values):
+        position_ignored = int(m.type_mask) & 0b111  # velocity/acceleration-only: not supported
+        if (
+            int(m.coordinate_frame) != mav.MAV_FRAME_LOCAL_NED
+            or position_ignored
+            or not all(math.isfinite(c) for c in values)
+        ):
             v.counters.nonsense += 1
             return
         pos = frames.vec_ned_to_enu(np.array(values)) + self.spawn[v.sysid - 1]
@@ -586,10 +645,11 @@ class Fleet:
         for data in v.up.pop_due(self.t):
             for link in v.links:
                 link.send(data)
-            if self.cfg.lockstep:
-                for m in _peek(data):
-                    if m.get_type() == "LOCAL_POSITION_NED":
-                        v.released_stamp_ms = max(v.released_stamp_ms, int(m.time_boot_ms))
+            stamp = v.lockstep_packets.pop(data, None)
+            if stamp is not None:
+                v.released_stamp_ms = max(v.released_stamp_ms, stamp)
+        if len(v.lockstep_packets) > 1000:  # the ones the faults dropped or mangled
+            v.lockstep_packets.clear()
 
     def _send_telemetry(self) -> None:
         lockstep_boundary = self.cfg.lockstep and self.ticks % self.lockstep_every == 0
@@ -605,7 +665,14 @@ class Fleet:
                 else:
                     due = hz > 0.0 and self.t + 1e-9 >= v.next_due[name]
                 if due:
-                    self._send(v, self._telemetry(v, name))
+                    try:
+                        data = self._telemetry(v, name)
+                    except (struct.error, OverflowError, ValueError):
+                        v.encode_errors += 1  # a value no field can hold: that message is lost
+                        continue
+                    if lockstep_stream and name == "LOCAL_POSITION_NED":
+                        v.lockstep_packets[data] = self.time_boot_ms
+                    self._send(v, data)
                     if hz > 0.0:
                         v.next_due[name] = max(v.next_due[name] + 1.0 / hz, self.t)
             self._flush(v)
@@ -620,6 +687,8 @@ class Fleet:
         if self.cfg.noise_pos_m:
             px, py, pz = (c + float(self.rng.normal(0.0, self.cfg.noise_pos_m)) for c in (px, py, pz))
         roll, pitch, yaw = frames.euler_enu_flu_to_ned_frd(float(x[6]), float(x[7]), float(x[8]))
+        if not (abs(roll) <= math.pi and abs(pitch) <= math.pi / 2):  # after a flip: canonical angles
+            roll, pitch, yaw = frames.euler_of(frames.rot_zyx(roll, pitch, yaw))
         if self.cfg.noise_att_rad:
             roll, pitch = (a + float(self.rng.normal(0.0, self.cfg.noise_att_rad)) for a in (roll, pitch))
         p, q, r = frames.body_rates_flu(float(x[6]), float(x[7]), x[9:12])
@@ -663,7 +732,7 @@ class Fleet:
                 3,
             )
         if name == "SYS_STATUS":
-            sensors = 0b1111111
+            sensors = 0b1111111 | mav.MAV_SYS_STATUS_PREARM_CHECK  # pre-arm checks pass
             remaining = max(0, 100 - int(self.t / 36.0))
             return v.encode(
                 m.sys_status_send,
@@ -699,9 +768,9 @@ class Fleet:
                 ms,
                 lat,
                 lon,
-                int(alt * 1000.0),
-                int(rel),
-                *(round(c * 100.0) for c in vel_ned),
+                _clamp(alt * 1000.0, 31),
+                _clamp(rel, 31),
+                *(_clamp(c * 100.0, 15) for c in vel_ned),
                 hdg,
             )
         if name == "ATTITUDE_TARGET":
@@ -738,7 +807,7 @@ class Fleet:
         return v.encode(
             v.mav.autopilot_version_send,
             caps,
-            1 << 24 | 14 << 16,
+            self.autopilots[v.sysid - 1].personality.version,
             0,
             0,
             0,
@@ -759,6 +828,12 @@ class Fleet:
         return round(lat * 1e7), round(lon * 1e7), self.cfg.home_alt_m + float(pos_enu[2])
 
 
+def _clamp(value: float, bits: int) -> int:
+    """A rounded value that fits a signed field of ``bits`` + 1 bits."""
+    limit = (1 << bits) - 1
+    return int(max(-limit, min(limit, round(value)))) if math.isfinite(value) else 0
+
+
 class _Kin(NamedTuple):
     pos_ned: tuple[float, float, float]
     vel_ned: tuple[float, float, float]
@@ -766,18 +841,6 @@ class _Kin(NamedTuple):
     rates_frd: tuple[float, float, float]
     quat: tuple[float, float, float, float]
     pos_enu: tuple[float, float, float]
-
-
-_PEEK = mav.MAVLink(None)
-_PEEK.robust_parsing = True
-
-
-def _peek(data: bytes) -> list[Any]:
-    """Decode without touching a vehicle's codec (no signature or sequence bookkeeping)."""
-    try:
-        return [m for m in (_PEEK.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
-    except Exception:  # a broken packet is simply not an answer
-        return []
 
 
 _HANDLERS: dict[str, Callable[[Fleet, VehicleLink, Any], None]] = {

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import struct
 import time
 from typing import Any
 
@@ -78,9 +79,12 @@ class Client:
             self.attitude(q, thrust)
             self.pump(1.0 / rate_hz)
 
-    def param_set(self, name: str, value: float) -> float:
-        self.conn.mav.param_set_send(
-            self.sysid, 1, name.encode(), value, mavutil.mavlink.MAV_PARAM_TYPE_REAL32
-        )
+    def param_set(self, name: str, value: float, px4_int: bool = False) -> float:
+        """Set a parameter; PX4 integers travel bytewise in the float field (as MAVSDK sends them)."""
+        kind = mavutil.mavlink.MAV_PARAM_TYPE_INT32 if px4_int else mavutil.mavlink.MAV_PARAM_TYPE_REAL32
+        wire = struct.unpack("<f", struct.pack("<i", int(value)))[0] if px4_int else value
+        self.conn.mav.param_set_send(self.sysid, 1, name.encode(), wire, kind)
         m = self.wait("PARAM_VALUE", lambda m: m.param_id == name)
+        if px4_int and m.param_type == mavutil.mavlink.MAV_PARAM_TYPE_INT32:
+            return float(struct.unpack("<i", struct.pack("<f", m.param_value))[0])
         return float(m.param_value)

@@ -84,3 +84,14 @@ def test_guid_timeout_levels_and_holds(copter: Client) -> None:
     assert abs(att.roll) < 0.03 and abs(att.pitch) < 0.03
     assert abs(c.latest["LOCAL_POSITION_NED"].vz) < 0.2
     assert c.latest["HEARTBEAT"].base_mode & 128
+
+
+def test_guided_resumes_after_the_timeout(copter: Client) -> None:
+    c = copter
+    c.ap_mode(GUIDED)
+    c.param_set("GUID_OPTIONS", 8)
+    c.arm()
+    c.stream(LEVEL, 0.40, 0.4)
+    c.wait("STATUSTEXT", lambda m: "timeout" in m.text, timeout=5)
+    c.stream(quat_ned(0.15, 0.0, 0.0), 0.37, 0.5)  # the next target is flown again
+    assert c.latest["ATTITUDE"].roll == pytest.approx(0.15, abs=0.03)

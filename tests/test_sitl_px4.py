@@ -1,6 +1,7 @@
 """A PX4-personality vehicle driven by a plain pymavlink client over real UDP."""
 
 import math
+import time
 from collections.abc import Iterator
 
 import pytest
@@ -105,7 +106,7 @@ def test_offboard_loss_holds_then_land_disarms(px4) -> None:
 
 def test_offboard_loss_action_land(px4) -> None:
     _, c = px4
-    assert c.param_set("COM_OBL_RC_ACT", 4) == 4
+    assert c.param_set("COM_OBL_RC_ACT", 4, px4_int=True) == 4  # an INT32, bytewise as PX4 has it
     _offboard(c, quat_ned(0, 0, 0), 0.6)
     c.stream(quat_ned(0, 0, 0), 0.6, 0.5)
     c.wait("HEARTBEAT", lambda m: m.custom_mode == 4 << 16 | 6 << 24, timeout=5)  # AUTO.LAND
@@ -124,3 +125,43 @@ def test_parameters_and_message_intervals(px4) -> None:
     assert c.command(511, 31, 1e10) == 2  # nonsense: refused, not fatal
     assert c.command(511, 31, math.nan) == 2
     c.wait("HEARTBEAT")  # still alive
+
+
+def test_offboard_rule_short_and_fast_streams(px4) -> None:
+    _, c = px4
+    assert c.arm() == 0
+    c.stream(quat_ned(0, 0, 0), HOVER, 0.15)  # 0.6 s simulated: not yet more than a second
+    assert c.px4_mode(*PX4_OFFBOARD) == 2
+    c.stream(quat_ned(0, 0, 0), HOVER, 0.5, rate_hz=250.0)  # a fast stream (1 kHz simulated)
+    assert c.px4_mode(*PX4_OFFBOARD) == 0
+
+
+def test_disarm_in_the_air_needs_the_force_code(px4) -> None:
+    _, c = px4
+    _offboard(c, quat_ned(0, 0, 0), 0.6)
+    c.stream(quat_ned(0, 0, 0), 0.6, 0.3)
+    assert c.arm(False) == 2  # DENIED while flying
+    assert c.command(400, 0, 21196) == 0  # forced: the vehicle drops
+
+
+def test_stream_rates_default_and_requested(px4) -> None:
+    _, c = px4
+
+    def rate(kind: str, seconds: float = 1.0) -> float:
+        c.pump(0.2)
+        stamps = []
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            m = c.conn.recv_match(type=kind, blocking=True, timeout=0.1)
+            if m is not None:
+                stamps.append(m.time_boot_ms if hasattr(m, "time_boot_ms") else m._timestamp)
+        return (len(stamps) - 1) / ((stamps[-1] - stamps[0]) / 1000.0)
+
+    assert rate("ATTITUDE_QUATERNION") == pytest.approx(50.0, rel=0.05)
+    assert c.command(511, 31, 4000) == 0  # 250 Hz
+    assert rate("ATTITUDE_QUATERNION") == pytest.approx(250.0, rel=0.05)
+    assert c.command(511, 31, -1) == 0  # off
+    c.pump(0.3)
+    c.latest.pop("ATTITUDE_QUATERNION", None)
+    c.pump(0.3)
+    assert "ATTITUDE_QUATERNION" not in c.latest

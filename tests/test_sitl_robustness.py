@@ -116,12 +116,14 @@ def test_fuzzed_vehicle_keeps_answering_over_udp() -> None:
 def _lockstep_flight() -> np.ndarray:
     """A minimal client answering each telemetry stamp in lockstep; returns the trajectory."""
     base = free_base_port(1)
-    cfg = FleetConfig(n=1, base_port=base, lockstep=True, lockstep_hz=50.0, noise_pos_m=0.01, seed=3)
+    # Until a client answers, a lockstep fleet runs paced (here at 0.2x, so the client is in
+    # before anything happens); from the first answer on it waits for every answer.
+    cfg = FleetConfig(
+        n=1, base_port=base, speedup=0.2, lockstep=True, lockstep_hz=50.0, noise_pos_m=0.01, seed=3
+    )
     traj = []
     with running_fleet(cfg):
         c = Client(f"udpin:127.0.0.1:{base}")
-        # The first telemetry reaches us when the fleet gives up waiting for an answer (1 s);
-        # from then on every stamp is answered and the run is paced by this loop alone.
         c.wait("LOCAL_POSITION_NED", timeout=5)
         t_end = 6000
         while True:
@@ -130,16 +132,17 @@ def _lockstep_flight() -> np.ndarray:
             if m.time_boot_ms > t_end:
                 break
             traj.append((m.time_boot_ms, m.x, m.y, m.z, m.vz))
-            # A position-hold law on the reported state: thrust from the altitude error.
-            altitude_error, climb_rate = 2.0 + m.z, -m.vz  # hold 2 m up (NED z is down)
-            thrust = float(np.clip(0.5 + 0.1 * altitude_error - 0.2 * climb_rate, 0.0, 1.0))
-            q = quat_ned(0.05 * np.sin(m.time_boot_ms / 500.0), 0.0, 0.0)
-            c.attitude(q, thrust, echo_ms=m.time_boot_ms)
-            # Commands at fixed simulated times, so both runs do the same thing at the same time.
+            # Commands go before the answer: whatever arrives before it is applied at this
+            # boundary, at a fixed simulated time in every run.
             if m.time_boot_ms == 200:
                 c.conn.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
             if m.time_boot_ms == 1600:  # the stream has run for more than a second
                 c.conn.mav.command_long_send(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)
+            # A position-hold law on the reported state.
+            altitude_error, climb_rate = 2.0 + m.z, -m.vz  # hold 2 m up (NED z is down)
+            thrust = float(np.clip(0.5 + 0.1 * altitude_error - 0.2 * climb_rate, 0.0, 1.0))
+            q = quat_ned(0.05 * np.sin(m.time_boot_ms / 500.0), 0.0, 0.0)
+            c.attitude(q, thrust, echo_ms=m.time_boot_ms)
         c.close()
     return np.array(traj)
 
@@ -152,8 +155,8 @@ def test_lockstep_is_reproducible_to_the_bit() -> None:
     finally:
         load.kill()
         load.wait()
-    # Contact is made when the fleet first gives up waiting (wall clock); from the first stamp
-    # both runs saw, every reported state is the same to the last bit.
+    # Contact is made at a wall-clock moment; from the first stamp both runs saw, every
+    # reported state is the same to the last bit.
     common = np.intersect1d(first[:, 0], second[:, 0])
     assert common.size > 250 and common[0] < 200
     a = first[np.isin(first[:, 0], common)]
@@ -205,3 +208,32 @@ def test_command_line_errors_are_one_line() -> None:
         )
         assert p.returncode == 2
         assert p.stderr.count("\n") == 1 and expected in p.stderr and "Traceback" not in p.stderr
+
+
+def test_a_runaway_vehicle_does_not_stop_the_fleet() -> None:
+    """Full throttle for a minute: speeds overflow GLOBAL_POSITION_INT's cm/s fields unless
+    they are clamped; the fleet keeps ticking and the other vehicle keeps reporting."""
+    from sitl_mock.autopilot import Setpoint
+
+    fleet = Fleet(FleetConfig(n=2, base_port=free_base_port(2)), log=lambda _s: None)
+    try:
+        ap = fleet.autopilots[0]
+        ap.arm(True, True)
+        for k in range(250 * 60):
+            if k % 10 == 0:
+                ap.on_setpoint(Setpoint("attitude", fleet.t, eta_enu_flu=(0.0, 0.0, np.pi / 2), thrust=1.0))
+            if k == 300:
+                assert ap.set_mode("OFFBOARD", fleet.t, True) == 0
+            fleet.tick()
+        assert fleet.state.x[0, 5] > 327.67  # beyond what an int16 of cm/s holds
+        assert fleet.t == pytest.approx(60.0)
+    finally:
+        fleet.close()
+
+
+def test_more_than_forty_vehicles_do_not_cross_talk() -> None:
+    cfg = FleetConfig(n=45, base_port=20000)
+    listen = {cfg.endpoint_ports(i)[0] for i in range(45)}
+    send = {cfg.endpoint_ports(i)[1] for i in range(45)}
+    assert not listen & send
+    assert FleetConfig(n=7, base_port=14540).endpoint_ports(3) == (14583, 14543)  # PX4 SITL's

@@ -461,8 +461,9 @@ class Fleet:
     def _handle(self, v: VehicleLink, m: Any) -> None:
         v.counters.received += 1
         target = getattr(m, "target_system", None)
-        if target not in (None, 0, v.sysid):
-            v.counters.not_for_us += 1
+        component = getattr(m, "target_component", None)
+        if target not in (None, 0, v.sysid) or component not in (None, 0, 1):
+            v.counters.not_for_us += 1  # another system, or another component of ours
             return
         handler = _HANDLERS.get(m.get_type())
         if handler is None:

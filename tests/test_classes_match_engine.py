@@ -14,8 +14,9 @@ from quadlink.config import LimitsConfig, load_scenario
 from quadlink.control import AttitudeRise, FollowerIsmc, Ismc, LeaderRise, Limits
 from quadlink.control.follower import formation_error
 from quadlink.sim import simulate
+from quadlink.sim.runner import airframe_of
 from sitl_mock.disturbances import Loads
-from sitl_mock.dynamics import GRAVITY, Airframe, mix, plant_params, rk4_point_mass, rk4_quad
+from sitl_mock.dynamics import GRAVITY, mix, plant_params, rk4_point_mass, rk4_quad
 
 PAPER = Path(__file__).resolve().parents[1] / "configs" / "paper.yaml"
 
@@ -49,19 +50,7 @@ def test_step_by_step_equals_fused_loop(followers: str) -> None:
     )
     ref = simulate(s)
     quad = followers == "quadrotor"
-    a = s.airframe
-    af = Airframe(
-        a.mass_kg,
-        a.inertia_kg_m2,
-        a.drag_linear_n_s_m,
-        a.drag_angular_n_m_s,
-        a.arm_m,
-        a.torque_coeff,
-        a.thrust_coeff,
-        a.rotor_speed_max_rad_s,
-        a.rotors_reversible,
-        a.airmode,
-    )
+    af = airframe_of(s)
     nq = 7 if quad else 1
     p = plant_params([af] * nq)
     g = s.gains

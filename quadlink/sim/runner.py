@@ -60,7 +60,8 @@ class SimResult:
     extras: dict[str, object] = field(default_factory=dict)
 
 
-def _airframe(s: Scenario) -> Airframe:
+def airframe_of(s: Scenario) -> Airframe:
+    """The plant's airframe for a scenario."""
     a = s.airframe
     return Airframe(
         a.mass_kg,
@@ -132,7 +133,7 @@ class _Fleet:
         )
         mass_scale = np.array([variations[i].mass_scale for i in var_of_row]) * s.disturbances.mass_scale
         inertia_scale = mass_scale / s.disturbances.mass_scale * s.disturbances.inertia_scale
-        af = _airframe(s)
+        af = airframe_of(s)
         full = plant_params([af] * n, mass_scale, inertia_scale)
         self.plant = _subset(full, slice(0, self.n_quads))
         dist_scale = np.array([variations[i].disturbance_scale for i in var_of_row])
@@ -293,22 +294,15 @@ def simulate(
     state = _state(fleet)
     rec = _record(n_rec, fleet.n)
     n_total = n_steps + 1  # one step past the end, so the final state is recorded too
+
+    def run(k0: int, k1: int) -> tuple[int, int, int]:
+        return engine.run_steps(  # type: ignore[no-any-return]
+            k0, k1, h, outer_every, inner_every, rec_every, ctl, tables, fleet.plant,
+            fleet.loads_quad, fleet.loads_point, state, rec,
+        )  # fmt: skip
+
     t0 = time.perf_counter()
-    engine.run_steps(
-        0,
-        0,
-        h,
-        outer_every,
-        inner_every,
-        rec_every,
-        ctl,
-        tables,
-        fleet.plant,
-        fleet.loads_quad,
-        fleet.loads_point,
-        state,
-        rec,
-    )
+    run(0, 0)
     compile_s = time.perf_counter() - t0  # compiling, or loading the cached kernels
     status, k_stop, row = engine.OK, n_total, -1
     chunk = max(rec_every, round(chunk_s / h) // rec_every * rec_every)
@@ -318,21 +312,7 @@ def simulate(
     k = 0
     while k < n_total:
         k_end = min(n_total, k + chunk)
-        status, k_stop, row = engine.run_steps(
-            k,
-            k_end,
-            h,
-            outer_every,
-            inner_every,
-            rec_every,
-            ctl,
-            tables,
-            fleet.plant,
-            fleet.loads_quad,
-            fleet.loads_point,
-            state,
-            rec,
-        )
+        status, k_stop, row = run(k, k_end)
         if progress is not None:
             progress(min(k_end * h, s.duration_s), s.duration_s)
         if status != engine.OK:

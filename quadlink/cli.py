@@ -16,6 +16,7 @@ from .errors import QuadlinkError
 EXIT_OK = 0
 EXIT_FAILED = 1  # the run itself failed (diverged, limits not met)
 EXIT_USAGE = 2  # the user's input was wrong
+EXIT_INTERRUPTED = 130  # Ctrl-C, as a shell reports SIGINT
 
 
 def _default_out(kind: str) -> Path:
@@ -95,6 +96,10 @@ def _run_sim(args: argparse.Namespace) -> int:
             if k == 0:
                 status = EXIT_FAILED
         runs.append((ctl.upper(), result))
+        if result.interrupted:
+            print(f"INTERRUPTED at t = {result.t[-1]:.2f} s: writing what was simulated", file=sys.stderr)
+            status = EXIT_INTERRUPTED
+            break
     for path in all_figures(runs, out):
         print(f"  wrote {path}", file=sys.stderr)
     print(f"results in {out}/")

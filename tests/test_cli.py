@@ -65,3 +65,40 @@ def test_missing_config_is_one_line(tmp_path: Path) -> None:
     p = _quadlink("sim", "--config", str(tmp_path / "nope.yaml"))
     assert p.returncode == 2
     assert p.stderr.startswith("quadlink: error: ") and "cannot read" in p.stderr
+
+
+def test_ctrl_c_writes_what_was_simulated(tmp_path: Path) -> None:
+    import signal
+    import time
+
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "quadlink",
+            "sim",
+            "--config",
+            "configs/paper.yaml",
+            "--duration",
+            "2000",
+            "--out",
+            str(tmp_path),
+            "--quiet",
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        time.sleep(6.0)  # past loading the kernels, into the run
+        p.send_signal(signal.SIGINT)
+        out, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130, err
+    assert "INTERRUPTED at t =" in err
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["interrupted"] is True and 0 < m["duration_s"] < 2000
+    assert (tmp_path / "leader_error.png").exists()

@@ -47,6 +47,7 @@ def metrics_document(result: SimResult) -> dict[str, Any]:
         "duration_s": float(result.t[-1]) if result.t.size else 0.0,
         "scenario_duration_s": s.duration_s,
         "diverged": result.diverged,
+        "interrupted": result.interrupted,
         "diverged_reason": result.diverged_reason or None,
         "diverged_at_s": result.diverged_at_s,
         "config": s.source,

@@ -54,6 +54,7 @@ class SimResult:
     flags: Array
     diverged: bool = False
     diverged_reason: str = ""
+    interrupted: bool = False  # stopped by Ctrl-C: the arrays hold what was simulated
     diverged_at_s: float | None = None
     wall_s: float = 0.0
     compile_s: float = 0.0
@@ -310,16 +311,23 @@ def simulate(
     if progress is not None:
         progress(0.0, s.duration_s)
     k = 0
-    while k < n_total:
-        k_end = min(n_total, k + chunk)
-        status, k_stop, row = run(k, k_end)
-        if progress is not None:
-            progress(min(k_end * h, s.duration_s), s.duration_s)
-        if status != engine.OK:
-            break
-        k = k_end
+    interrupted = False
+    try:
+        while k < n_total:
+            k_end = min(n_total, k + chunk)
+            status, k_stop, row = run(k, k_end)
+            if progress is not None:
+                progress(min(k_end * h, s.duration_s), s.duration_s)
+            if status != engine.OK:
+                break
+            k = k_end
+    except KeyboardInterrupt:  # Ctrl-C: keep what was simulated (whole chunks, up to k)
+        interrupted = True
     wall = time.perf_counter() - wall0
-    m = n_rec if status == engine.OK else min(n_rec, k_stop // rec_every + 1)
+    if interrupted:
+        m = min(n_rec, max(1, k // rec_every))
+    else:
+        m = n_rec if status == engine.OK else min(n_rec, k_stop // rec_every + 1)
     result = SimResult(
         scenario=s,
         names=fleet.names,
@@ -337,7 +345,8 @@ def simulate(
         compile_s=compile_s,
         extras={"n_quads": fleet.n_quads},
     )
-    if status != engine.OK:
+    result.interrupted = interrupted
+    if status != engine.OK and not interrupted:
         result.diverged = True
         result.diverged_at_s = k_stop * h
         what = (

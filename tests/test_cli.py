@@ -93,7 +93,7 @@ def test_ctrl_c_writes_what_was_simulated(tmp_path: Path) -> None:
     try:
         time.sleep(6.0)  # past loading the kernels, into the run
         p.send_signal(signal.SIGINT)
-        out, err = p.communicate(timeout=120)
+        _, err = p.communicate(timeout=120)
     finally:
         if p.poll() is None:
             p.kill()

@@ -130,8 +130,12 @@ def test_parameters_and_message_intervals(px4) -> None:
 def test_offboard_rule_short_and_fast_streams(px4) -> None:
     _, c = px4
     assert c.arm() == 0
-    c.stream(quat_ned(0, 0, 0), HOVER, 0.15)  # 0.6 s simulated: not yet more than a second
-    assert c.px4_mode(*PX4_OFFBOARD) == 2
+    c.pump(0.1)
+    start = c.latest["LOCAL_POSITION_NED"].time_boot_ms
+    while c.latest["LOCAL_POSITION_NED"].time_boot_ms - start < 500:  # half a simulated second
+        c.attitude(quat_ned(0, 0, 0), HOVER)
+        c.pump(0.01)
+    assert c.px4_mode(*PX4_OFFBOARD) == 2  # not yet more than a second
     c.stream(quat_ned(0, 0, 0), HOVER, 0.5, rate_hz=250.0)  # a fast stream (1 kHz simulated)
     assert c.px4_mode(*PX4_OFFBOARD) == 0
 

@@ -211,7 +211,13 @@ def advance(
             g.beta,
             s.att_res,
         )
-        tau_pd = attitude_pd(s.td_x1.copy(), s.td_x2.copy(), s.sp_eta, eta, eta_dot, 0.0, g.td_r, g.kp, g.kd)
+        # The stock loop reads the differentiator just stepped (dt = 0 leaves it as it is);
+        # only computed when some vehicle flies it.
+        tau_pd = tau_rise
+        if np.any(s.companion == COMPANION_PD):
+            tau_pd = attitude_pd(
+                s.td_x1.copy(), s.td_x2.copy(), s.sp_eta, eta, eta_dot, 0.0, g.td_r, g.kp, g.kd
+            )
         thrust = np.empty(n)
         torque = np.empty((n, 3))
         for i in range(n):

@@ -116,8 +116,13 @@ def test_offboard_loss_action_land(px4) -> None:
 def test_parameters_and_message_intervals(px4) -> None:
     _, c = px4
     c.conn.mav.param_request_list_send(1, 1)
-    names = {c.wait("PARAM_VALUE").param_id for _ in range(3)}
-    assert names
+    first = c.wait("PARAM_VALUE")
+    got = {first.param_index: first.param_id}
+    while len(got) < first.param_count:
+        m = c.wait("PARAM_VALUE")
+        got[m.param_index] = m.param_id
+    assert sorted(got) == list(range(first.param_count))
+    assert {"COM_OF_LOSS_T", "COM_OBL_RC_ACT", "MPC_THR_HOVER", "MAV_SYS_ID"} <= set(got.values())
     c.conn.mav.param_request_read_send(1, 1, b"COM_OF_LOSS_T", -1)
     assert c.wait("PARAM_VALUE", lambda m: m.param_id == "COM_OF_LOSS_T").param_value == 1.0
     assert c.command(511, 31, 4000) == 0  # ATTITUDE_QUATERNION at 250 Hz

@@ -32,6 +32,8 @@ def sdk() -> Iterator[Mavsdk]:
 def _fly(system: object) -> None:
     tel, act, off = Telemetry(system), Action(system), Offboard(system)
     _until(lambda: tel.position_velocity_ned().position.down_m == 0.0, 5, "position telemetry")
+    # MAVSDK reports NaN until the first ATTITUDE_QUATERNION has arrived.
+    _until(lambda: tel.attitude_quaternion().w == tel.attitude_quaternion().w, 5, "attitude telemetry")
     q = tel.attitude_quaternion()
     assert abs(q.w - 1.0) < 1e-6  # level, facing north: the identity NED -> FRD
     act.arm()

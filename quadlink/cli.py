@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from . import __version__
-from .errors import QuadlinkError
+from .errors import FlightError, QuadlinkError
 
 EXIT_OK = 0
 EXIT_FAILED = 1  # the run itself failed (diverged, limits not met)
@@ -106,6 +106,115 @@ def _run_sim(args: argparse.Namespace) -> int:
     return status
 
 
+def _load_flight_config(path: str, duration: float | None) -> Any:
+    from dataclasses import replace
+
+    from .config import check_flyable, load_scenario
+
+    scenario = load_scenario(path)
+    if duration is not None:
+        if not (math.isfinite(duration) and duration > 0):
+            raise QuadlinkError(f"--duration: expected a number of seconds > 0, got {duration:g}")
+        scenario = replace(scenario, duration_s=duration)
+    check_flyable(scenario)
+    sim = scenario.flight.sim
+    if sim is not None and sim.faults:
+        from sitl_mock.faults import FaultSpecError, parse_spec
+
+        try:
+            parse_spec(sim.faults, len(scenario.vehicles))
+        except FaultSpecError as exc:
+            raise QuadlinkError(f"{scenario.source}: sim.faults: {exc}") from None
+    return scenario
+
+
+def _run_check(args: argparse.Namespace) -> int:
+    from .flight.preflight import formation_checks
+
+    scenario = _load_flight_config(args.config, None)
+    checks = formation_checks(scenario)
+    for c in checks:
+        print(f"  {'PASS' if c.ok else 'FAIL'}  {c.name}: {c.detail}")
+    failed = [c for c in checks if not c.ok]
+    if failed:
+        raise QuadlinkError(f"{scenario.source}: limits: {failed[0].name}: {failed[0].detail}")
+    sim = scenario.flight.sim
+    where = (
+        f"sim: embedded ({sim.personality}{', lockstep' if sim.lockstep else ''})" if sim else "real links"
+    )
+    print(
+        f"{scenario.source}: OK: {len(scenario.vehicles)} vehicles, {scenario.duration_s:g} s at "
+        f"{scenario.rates.outer_hz:g} Hz, gains {scenario.gains_profile}, {where}"
+    )
+    return EXIT_OK
+
+
+def _run_fly(args: argparse.Namespace) -> int:
+    import signal
+
+    from . import embedded
+    from .flight.run import Flight
+    from .flightlog import TlogWriter
+    from .metrics import format_table, summary_rows
+
+    scenario = _load_flight_config(args.config, args.duration)
+    out = (
+        Path(args.out)
+        if args.out
+        else Path(scenario.flight.log_dir) / f"fly-{time.strftime('%Y%m%d-%H%M%S')}"
+    )
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise QuadlinkError(f"--out {out}: cannot create the folder: {exc.strerror or exc}") from None
+    print(f"quadlink fly: writing to {out}/", file=sys.stderr)
+    log = (lambda text: None) if args.quiet else (lambda text: print(text, file=sys.stderr, flush=True))
+    tlog = TlogWriter(out / "flight.tlog")
+    fleet = None
+    flight: Flight | None = None
+    signals_seen: list[int] = []
+
+    def on_signal(signum: int, _frame: object) -> None:
+        signals_seen.append(signum)
+        if flight is not None and len(signals_seen) == 1:
+            flight.stop_requested = True  # land every vehicle, then stop
+        else:
+            raise KeyboardInterrupt
+
+    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        urls = {v.name: v.url for v in scenario.vehicles if v.url}
+        if scenario.flight.sim is not None:
+            sim = scenario.flight.sim
+            log(
+                f"quadlink fly: starting the embedded sitl_mock fleet ({sim.personality}, "
+                f"{'lockstep' if sim.lockstep else f'{sim.speedup:g}x'})"
+            )
+            fleet = embedded.start(scenario, out, log)
+            urls = fleet.urls
+        flight = Flight(scenario, urls, tlog, log, embedded=fleet is not None)
+        result = flight.run()
+    finally:
+        tlog.close()
+        if fleet is not None:
+            fleet.stop()
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    _write_json(out / "metrics.json", result.metrics)
+    print(format_table(summary_rows(result.metrics)))
+    for e in result.events:
+        print(f"  event t = {e.t_mission_s:.2f} s  {e.vehicle}: {e.what}")
+    delays = ", ".join(f"{k} {v:.0f}" if v is not None else f"{k} -" for k, v in result.delays_ms.items())
+    print(f"loop delay (TIMESYNC, ms): {delays}")
+    verdict = "OK" if result.ok else ("INTERRUPTED" if result.interrupted else "NOT OK")
+    print(
+        f"{verdict}: flight log {result.tlog_path} ({tlog.records} records), metrics {out / 'metrics.json'}"
+    )
+    if result.interrupted:
+        return EXIT_INTERRUPTED
+    return EXIT_OK if result.ok else EXIT_FAILED
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="quadlink", description=__doc__)
     parser.add_argument("--version", action="version", version=f"quadlink {__version__}")
@@ -127,6 +236,26 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--compare", action="store_true", help="also run the other controller; overlay figures")
     sim.add_argument("--quiet", action="store_true", help="no progress line")
     sim.set_defaults(func=_run_sim)
+    fly = sub.add_parser(
+        "fly",
+        help="fly the formation over MAVLink (PX4, ArduPilot, or the embedded sitl_mock fleet)",
+        description="Connect to every vehicle in the config, check them, arm, fly the leader's "
+        "reference with RISE and the followers' formation with ISMC, land, and write the flight log "
+        "and the metrics.",
+    )
+    fly.add_argument("--config", required=True, help="flight YAML, e.g. configs/formation.yaml")
+    fly.add_argument("--out", metavar="DIR", help="output folder (default: runs/fly-<time>/)")
+    fly.add_argument("--duration", type=float, metavar="S", help="mission length [s] (default: the config's)")
+    fly.add_argument("--quiet", action="store_true", help="no progress or status view")
+    fly.set_defaults(func=_run_fly)
+    check = sub.add_parser(
+        "check",
+        help="validate a flight config without connecting to anything",
+        description="Read and validate every key of a flight config, and check the formation's "
+        "geometry against its limits (separation, geofence). Nothing is connected.",
+    )
+    check.add_argument("--config", required=True, help="flight YAML")
+    check.set_defaults(func=_run_check)
     return parser
 
 
@@ -135,6 +264,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
+    except FlightError as exc:
+        print(f"quadlink: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     except QuadlinkError as exc:
         print(f"quadlink: error: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -8,7 +8,6 @@ what was expected, e.g.::
 
 from __future__ import annotations
 
-import contextlib
 import itertools
 import math
 from collections.abc import Mapping
@@ -20,128 +19,20 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
+from ._confignode import Node as _Node
+from ._confignode import show as _show
+from ._confignode import vec3 as _vec3
 from .control.gains import PROFILES, GainSet
 from .control.ismc import IsmcGains
 from .control.pd import PdGains
 from .control.rise import RiseGains
 from .errors import QuadlinkError
+from .flightconfig import MAX_STREAM_HZ, FlightConfig, read_flight, url_problem
 from .formation import Formation, RotatingPolygon, StaticOffsets, slot_positions
 from .trajectory import Circle, Figure8, Line, Trajectory, Waypoints
 
 Vec3 = tuple[float, float, float]
 Array = NDArray[np.float64]
-
-
-class _Node:
-    """A mapping being read: remembers its file and key path and which keys were used."""
-
-    def __init__(self, data: Any, source: str, path: str) -> None:
-        self.source = source
-        self.path = path
-        if data is None:
-            data = {}
-        if not isinstance(data, Mapping):
-            self.fail(path, f"expected a mapping, got {_show(data)}")
-        self.data: Mapping[str, Any] = data
-        self.used: set[str] = set()
-
-    def key(self, name: str) -> str:
-        return f"{self.path}.{name}" if self.path else name
-
-    def fail(self, key: str, msg: str) -> None:
-        raise QuadlinkError(f"{self.source}: {key or '(top level)'}: {msg}")
-
-    def has(self, name: str) -> bool:
-        return name in self.data
-
-    def raw(self, name: str, default: Any = None) -> Any:
-        self.used.add(name)
-        return self.data.get(name, default)
-
-    def child(self, name: str) -> _Node:
-        return _Node(self.raw(name), self.source, self.key(name))
-
-    def number(
-        self,
-        name: str,
-        default: float | None = None,
-        *,
-        minimum: float | None = None,
-        positive: bool = False,
-        optional: bool = False,
-    ) -> float:
-        value = self.raw(name, default)
-        if value is None and optional:
-            return math.nan
-        if value is None:
-            self.fail(self.key(name), "required: expected a number")
-        if isinstance(value, str):
-            # YAML 1.1 reads 3e-7 (no dot) as text; take it as the number it plainly is.
-            with contextlib.suppress(ValueError):
-                value = float(value)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            self.fail(self.key(name), f"expected a finite number, got {_show(value)}")
-        if positive and not value > 0:
-            self.fail(self.key(name), f"expected a number > 0, got {_show(value)}")
-        if minimum is not None and value < minimum:
-            self.fail(self.key(name), f"expected a number >= {minimum}, got {_show(value)}")
-        return float(value)
-
-    def integer(self, name: str, default: int, *, minimum: int = 0) -> int:
-        value = self.raw(name, default)
-        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-            self.fail(self.key(name), f"expected a whole number >= {minimum}, got {_show(value)}")
-        return int(value)
-
-    def boolean(self, name: str, default: bool) -> bool:
-        value = self.raw(name, default)
-        if not isinstance(value, bool):
-            self.fail(self.key(name), f"expected true or false, got {_show(value)}")
-        return bool(value)
-
-    def choice(self, name: str, default: str, options: tuple[str, ...]) -> str:
-        value = self.raw(name, default)
-        if value not in options:
-            self.fail(self.key(name), f"expected one of {', '.join(options)}, got {_show(value)}")
-        return str(value)
-
-    def string(self, name: str, default: str | None = None) -> str:
-        value = self.raw(name, default)
-        if not isinstance(value, str) or not value:
-            self.fail(self.key(name), f"expected a non-empty string, got {_show(value)}")
-        return str(value)
-
-    def vector(
-        self, name: str, default: Vec3 | None = None, *, positive: bool = False, minimum: float | None = None
-    ) -> Vec3:
-        value = self.raw(name, default)
-        return _vec3(value, self, self.key(name), positive=positive, minimum=minimum)
-
-    def finish(self) -> None:
-        unknown = sorted(set(self.data) - self.used)
-        if unknown:
-            known = ", ".join(sorted(self.used))
-            self.fail(self.key(str(unknown[0])), f"unknown key (known here: {known})")
-
-
-def _show(value: Any) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
-
-
-def _vec3(value: Any, node: _Node, key: str, *, positive: bool = False, minimum: float | None = None) -> Vec3:
-    ok = (
-        isinstance(value, (list, tuple))
-        and len(value) == 3
-        and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in value)
-    )
-    if not ok:
-        node.fail(key, f"expected a list of 3 numbers, got {_show(value)}")
-    if positive and not all(x > 0 for x in value):
-        node.fail(key, f"expected 3 numbers > 0, got {_show(value)}")
-    if minimum is not None and not all(x >= minimum for x in value):
-        node.fail(key, f"expected 3 numbers >= {minimum}, got {_show(value)}")
-    return (float(value[0]), float(value[1]), float(value[2]))
 
 
 # ----------------------------------------------------------------------------- the objects
@@ -159,6 +50,9 @@ class LimitsConfig:
     max_tilt_rad: float  # pi/2 at most: thrust is never commanded pointing down
     thrust_min_weight: float  # multiples of the vehicle's hover thrust (m g)
     thrust_max_weight: float
+    geofence_min_enu_m: Vec3 | None = None  # world box a setpoint may not leave (fly)
+    geofence_max_enu_m: Vec3 | None = None
+    min_separation_m: float = 1.0  # closest two vehicles may come (fly)
 
 
 @dataclass(frozen=True)
@@ -180,6 +74,11 @@ class VehicleConfig:
     name: str
     role: str  # leader | follower
     spawn_enu_m: Vec3
+    url: str | None = None  # pymavlink URL (fly); generated with sim: embedded
+    autopilot: str = "auto"  # auto | px4 | ardupilot
+    hover_throttle: float | None = None  # None: read MPC_THR_HOVER / MOT_THST_HOVER
+    origin_enu_m: Vec3 | None = None  # world position of its local origin (world.frame: offsets)
+    sysid: int | None = None  # None: whichever autopilot answers on the link
 
 
 @dataclass(frozen=True)
@@ -242,6 +141,7 @@ class Scenario:
     disturbances: DisturbanceConfig
     record_hz: float
     metrics: MetricsConfig = field(default_factory=MetricsConfig)
+    flight: FlightConfig = field(default_factory=FlightConfig)
 
     @property
     def leaders(self) -> list[VehicleConfig]:
@@ -509,8 +409,20 @@ def _limits(node: _Node) -> LimitsConfig:
     hi = node.number("thrust_max_weight", 3.0, positive=True)
     if hi <= lo:
         node.fail(node.key("thrust_max_weight"), f"expected more than thrust_min_weight ({lo:g}), got {hi:g}")
+    box_min = box_max = None
+    if node.has("geofence_enu_m"):
+        box = node.child("geofence_enu_m")
+        box_min, box_max = box.vector("min"), box.vector("max")
+        if not all(a < b for a, b in zip(box_min, box_max, strict=True)):
+            box.fail(
+                box.key("max"), f"expected every coordinate above min {list(box_min)}, got {list(box_max)}"
+            )
+        box.finish()
+    separation = node.number("min_separation_m", 1.0, minimum=0.0)
     node.finish()
-    return LimitsConfig(math.radians(90.0 if math.isnan(tilt) else tilt), lo, hi)
+    return LimitsConfig(
+        math.radians(90.0 if math.isnan(tilt) else tilt), lo, hi, box_min, box_max, separation
+    )
 
 
 def _vec(x: Array) -> Vec3:
@@ -550,12 +462,85 @@ def _vehicles(root: _Node, formation: Formation, reference: Trajectory) -> tuple
         name = node.string("name", f"vehicle{i}")
         role = node.choice("role", "follower", ("leader", "follower"))
         default = leader_spawn if role == "leader" else next(free_slots)
-        vehicles.append(VehicleConfig(name, role, node.vector("spawn_enu_m", default)))
+        vehicles.append(_vehicle(node, name, role, node.vector("spawn_enu_m", default)))
         node.finish()
     names = [v.name for v in vehicles]
     if len(set(names)) != len(names):
         root.fail("vehicles", f"expected unique names, got {names}")
     return tuple(vehicles)
+
+
+def _vehicle(node: _Node, name: str, role: str, spawn: Vec3) -> VehicleConfig:
+    url = node.raw("url")
+    if url is not None:
+        problem = url_problem(url) if isinstance(url, str) else "expected a pymavlink URL"
+        if problem:
+            node.fail(node.key("url"), f"{problem}, got {_show(url)}")
+    hover = node.raw("hover_throttle", "param")
+    if hover != "param":
+        hover = node.number("hover_throttle", positive=True)
+        if not hover < 1.0:
+            node.fail(node.key("hover_throttle"), f"expected a throttle in (0, 1) or param, got {hover:g}")
+    origin = node.vector("origin_enu_m") if node.has("origin_enu_m") else None
+    sysid = node.integer("sysid", 0, minimum=1) if node.has("sysid") else None
+    if sysid is not None and sysid > 255:
+        node.fail(node.key("sysid"), f"expected a MAVLink system id 1-255, got {sysid}")
+    return VehicleConfig(
+        name,
+        role,
+        spawn,
+        url=url,
+        autopilot=node.choice("autopilot", "auto", ("auto", "px4", "ardupilot")),
+        hover_throttle=None if hover == "param" else float(hover),
+        origin_enu_m=origin,
+        sysid=sysid,
+    )
+
+
+def check_flyable(s: Scenario) -> None:
+    """What ``quadlink fly`` needs beyond what ``quadlink sim`` does; raises QuadlinkError."""
+    src = s.source
+    if s.controller != "rise":
+        raise QuadlinkError(f"{src}: controller: expected rise when flown (the PD baseline is sim-only)")
+    if s.followers_model != "quadrotor":
+        raise QuadlinkError(f"{src}: followers_model: expected quadrotor when flown, got {s.followers_model}")
+    hz = s.flight.telemetry_hz or s.rates.outer_hz
+    if s.rates.outer_hz > MAX_STREAM_HZ:
+        raise QuadlinkError(
+            f"{src}: rates.outer_hz: expected at most {MAX_STREAM_HZ:g} Hz when flown (setpoints follow "
+            f"telemetry, which autopilots stream at {MAX_STREAM_HZ:g} Hz at most), got {s.rates.outer_hz:g}"
+        )
+    if hz < s.rates.outer_hz:
+        raise QuadlinkError(
+            f"{src}: flight.telemetry_hz: expected at least rates.outer_hz ({s.rates.outer_hz:g}), got {hz:g}"
+        )
+    sim = s.flight.sim
+    for i, v in enumerate(s.vehicles):
+        if sim is None and v.url is None:
+            raise QuadlinkError(f"{src}: vehicles[{i}].url: required (a pymavlink URL) unless sim: embedded")
+        if sim is not None and v.url is not None:
+            raise QuadlinkError(
+                f"{src}: vehicles[{i}].url: not used with sim: embedded "
+                "(the simulator's ports are chosen at run time)"
+            )
+        if s.flight.world_frame == "offsets" and sim is None and v.origin_enu_m is None:
+            raise QuadlinkError(
+                f"{src}: vehicles[{i}].origin_enu_m: required with world.frame: offsets "
+                "(where the vehicle's local origin is in the world frame)"
+            )
+    if sim is not None:
+        ratio = s.rates.plant_hz / 250.0
+        if s.rates.plant_hz < 250.0 or abs(ratio - round(ratio)) > 1e-9:
+            raise QuadlinkError(
+                f"{src}: rates.plant_hz: expected a multiple of 250 Hz (sitl_mock's telemetry tick), "
+                f"got {s.rates.plant_hz:g}"
+            )
+        lock = 250.0 / s.rates.outer_hz
+        if sim.lockstep and abs(lock - round(lock)) > 1e-9:
+            raise QuadlinkError(
+                f"{src}: rates.outer_hz: expected a rate that divides 250 Hz evenly in lockstep "
+                f"(50, 125, 250), got {s.rates.outer_hz:g}"
+            )
 
 
 def load_scenario(
@@ -615,6 +600,7 @@ def scenario_from_dict(
         diverge_error_m=m.number("diverge_error_m", 100.0, positive=True),
     )
     m.finish()
+    flight = read_flight(root)
     root.finish()
     return Scenario(
         source=source,
@@ -633,4 +619,5 @@ def scenario_from_dict(
         disturbances=dist,
         record_hz=record_hz,
         metrics=metrics,
+        flight=flight,
     )

@@ -110,11 +110,14 @@ def vehicle_metrics(
 
 def summary_rows(metrics: dict[str, Any]) -> list[list[str]]:
     """A table (header first) of the per-vehicle figures people look at."""
-    events = sorted({e["t_s"] for v in metrics["vehicles"].values() for e in v["events"]})
+    events = sorted({e["t_s"] for v in metrics["vehicles"].values() for e in v.get("events", [])})
     head = ["vehicle", "role", "steady |e| [mm]", "max tilt [deg]"]
     head += [f"peak@{t:g}s [mm]" for t in events] + [f"settle@{t:g}s [s]" for t in events]
     rows = [head]
     for name, v in metrics["vehicles"].items():
+        if "steady_mean_norm_m" not in v:  # flew no ticks (lost before the mission began)
+            rows.append([name, v["role"], "-", "-"] + ["-"] * (2 * len(events)))
+            continue
         by_t = {e["t_s"]: e for e in v["events"]}
         tilt = v.get("max_tilt_rad")
         row = [

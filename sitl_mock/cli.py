@@ -27,10 +27,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument(
         "--base-port",
-        type=int,
         default=None,
         metavar="P",
-        help="stands where 14540 (px4) or 5760 (ardupilot) stands; the other ports move with it",
+        help="stands where 14540 (px4) or 5760 (ardupilot) stands; the other ports move with it; "
+        "'auto': a free block, printed as 'sitl-mock: base port P'",
     )
     ap.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
     ap.add_argument("--signing-key", metavar="HEX", help="MAVLink 2 signing key, 64 hex digits")
@@ -42,6 +42,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--lockstep", action="store_true", help="advance only when every vehicle has answered")
     ap.add_argument("--lockstep-hz", type=float, default=50.0, metavar="HZ", help="lockstep control period")
+    ap.add_argument(
+        "--lockstep-timeout",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="wall seconds to wait for a vehicle's answer before running on without it",
+    )
     ap.add_argument(
         "--companion", choices=("rise", "stock"), default=None, help="attitude loop each vehicle hosts"
     )
@@ -89,15 +96,27 @@ def config_from_args(args: argparse.Namespace) -> Any:
             raise QuadlinkError(f"--faults: {exc}") from None
     if args.companion:
         kw["companion"] = args.companion
+    if not args.lockstep_timeout > 0:
+        raise QuadlinkError(f"--lockstep-timeout: expected seconds > 0, got {args.lockstep_timeout}")
+    base_port = None
+    if args.base_port == "auto":
+        from .harness import free_base_port
+
+        base_port = free_base_port(n, args.personality, args.host)
+    elif args.base_port is not None:
+        if not (str(args.base_port).isdigit() and 0 < int(args.base_port) < 65536):
+            raise QuadlinkError(f"--base-port: expected a port 1-65535 or auto, got {args.base_port!r}")
+        base_port = int(args.base_port)
     return FleetConfig(
         personality=args.personality,
         speedup=args.speedup,
-        base_port=args.base_port,
+        base_port=base_port,
         host=args.host,
         signing_key=key,
         faults=faults,
         lockstep=args.lockstep,
         lockstep_hz=args.lockstep_hz,
+        lockstep_timeout_s=args.lockstep_timeout,
         **kw,
     )
 
@@ -128,8 +147,11 @@ def main(argv: list[str] | None = None) -> int:
             f"sitl-mock: {cfg.n} {cfg.personality} vehicle(s), {mode}, physics {cfg.physics_hz:g} Hz",
             flush=True,
         )
+        default_base = 5760 if cfg.personality == "ardupilot" else 14540
+        print(f"sitl-mock: base port {cfg.base_port or default_base}", flush=True)
         for line in fleet.endpoints():
             print(line, flush=True)
+        print("sitl-mock: ready", flush=True)
         fleet.run(lambda: bool(stopping), duration_s=args.duration)
         print(f"sitl-mock: stopped at t = {fleet.t:.2f} s", flush=True)
     return 0

@@ -16,6 +16,8 @@ A small YAML file, every key optional::
       torque_nm: 0.6, torque_phase_s: 20, torque_axes: xyz
       pulse_m_s2: 10, pulse_centers_s: [10, 60], pulse_width_s: 0.1, pulse_axes: xy
       wind_enu_m_s: [0, 0, 0]
+      start: boot           # boot | offboard: times count from when the whole fleet is offboard
+    airframe: {mass_kg: 0.65, rotors_reversible: false, ...}   # quadlink's airframe keys
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import yaml
 from quadlink.errors import QuadlinkError
 
 from .disturbances import Loads
+from .dynamics import Airframe
 
 # Eq. (66): the followers start on the hexagon of radius 6 m around the leader.
 PAPER_SPAWN = np.array(
@@ -48,6 +51,19 @@ _KEYS = {
     "seed",
     "faults",
     "disturbances",
+    "airframe",
+}
+_AIRFRAME = {
+    "mass_kg": "mass",
+    "inertia_kg_m2": "inertia",
+    "drag_linear_n_s_m": "drag_linear",
+    "drag_angular_n_m_s": "drag_angular",
+    "arm_m": "arm",
+    "torque_coeff": "torque_coeff",
+    "thrust_coeff": "thrust_coeff",
+    "rotor_speed_max_rad_s": "rotor_speed_max",
+    "rotors_reversible": "reversible",
+    "airmode": "airmode",
 }
 
 
@@ -109,8 +125,35 @@ def load(path: str | Path, n: int | None) -> dict[str, Any]:
     if "faults" in data:
         out["faults_spec"] = str(data["faults"])
     if "disturbances" in data:
-        out["loads"] = _loads(source, data["disturbances"] or {}, out["n"])
+        d = data["disturbances"] or {}
+        out["loads"] = _loads(source, d, out["n"])
+        start = d.get("start", "boot")
+        if start not in ("boot", "offboard"):
+            _fail(source, "disturbances.start", f"expected boot or offboard, got {start!r}")
+        out["loads_start"] = start
+    if "airframe" in data:
+        out["airframe"] = _airframe(source, data["airframe"] or {})
     return out
+
+
+def _airframe(source: str, d: dict[str, Any]) -> Airframe:
+    kw: dict[str, Any] = {}
+    for key, value in d.items():
+        if key not in _AIRFRAME:
+            _fail(source, f"airframe.{key}", f"unknown key (known: {', '.join(sorted(_AIRFRAME))})")
+        if key in ("rotors_reversible", "airmode"):
+            if not isinstance(value, bool):
+                _fail(source, f"airframe.{key}", f"expected true or false, got {value!r}")
+            kw[_AIRFRAME[key]] = value
+        elif isinstance(value, list):
+            if not (len(value) == 3 and all(isinstance(c, (int, float)) and c >= 0 for c in value)):
+                _fail(source, f"airframe.{key}", f"expected 3 numbers >= 0, got {value!r}")
+            kw[_AIRFRAME[key]] = tuple(float(c) for c in value)
+        else:
+            kw[_AIRFRAME[key]] = _num(source, d, key, 0.0, "airframe.")
+            if kw[_AIRFRAME[key]] <= 0:
+                _fail(source, f"airframe.{key}", f"expected a number > 0, got {value!r}")
+    return Airframe(**kw)
 
 
 def _spawn(source: str, data: dict[str, Any], n: int | None) -> tuple[np.ndarray, np.ndarray]:

@@ -58,6 +58,7 @@ LAND_SPEED_HIGH = 1.5  # m/s above LAND_ALT
 LAND_SPEED = 0.7  # m/s below it
 LAND_ALT = 5.0  # m
 MAX_RATE_HZ = 250.0
+ENGAGE_WINDOW_MS = 2000  # lockstep: answers this stale still engage a vehicle
 
 # Default streams [Hz], close to what PX4 SITL's onboard link and ArduPilot SITL send.
 DEFAULT_RATES = {
@@ -97,6 +98,7 @@ class FleetConfig:
     home_lon_deg: float = 8.545594
     home_alt_m: float = 488.0
     loads: Loads | None = None
+    loads_start: str = "boot"  # boot | offboard: the loads' clock starts when the whole fleet is offboard
     noise_pos_m: float = 0.0
     noise_att_rad: float = 0.0
     seed: int = 1
@@ -236,7 +238,9 @@ class Fleet:
         )
         self.state.companion[:] = COMPANION_RISE if cfg.companion == "rise" else COMPANION_PD
         z = np.zeros((n, 3))
-        self.loads = cfg.loads or Loads(1e9, z, 0.0, z, np.zeros(0), 0.1, z, z.copy())
+        self._no_loads = Loads(1e9, z, 0.0, z, np.zeros(0), 0.1, z, z.copy())
+        self.loads = cfg.loads or self._no_loads
+        self.loads_t0: float | None = 0.0 if cfg.loads_start == "boot" else None
         personality = PERSONALITIES[cfg.personality]()
         self.autopilots = [Autopilot(i, personality, self.spawn[i], float(self.weight[i])) for i in range(n)]
         self.links: list[VehicleLink] = []
@@ -357,15 +361,16 @@ class Fleet:
                 for m in v.decode(data):
                     self._handle(v, m)
         self._apply_autopilots()
+        loads, t_loads = self._loads_now()
         advance(
-            self.t,
+            t_loads,
             self.steps_per_tick,
             self.h,
             self.state,
             self.companion,
             self.pos_gains,
             self.plant,
-            self.loads,
+            loads,
         )
         # Time is a count of physics steps: summing h would drift off the millisecond grid
         # that time_boot_ms, rates and fault windows are read on.
@@ -373,6 +378,26 @@ class Fleet:
         self.t = self.steps * self.h
         self.ticks += 1
         self._send_telemetry()
+
+    def _loads_now(self) -> tuple[Loads, float]:
+        """The loads and their clock. With ``loads_start = offboard`` the scenario's times
+        count from the tick at which every vehicle is armed in its offboard mode, so that a
+        client's preflight does not eat the disturbances' schedule."""
+        if self.loads_t0 is None:
+            offboard = ("OFFBOARD", "GUIDED", "GUIDED_NOGPS")
+            if all(ap.armed and ap.mode in offboard for ap in self.autopilots):
+                # In lockstep, from the next control boundary: the first telemetry a client
+                # sees with the whole fleet offboard is then the loads' t = 0.
+                period = self.lockstep_every * self.tick_s
+                self.loads_t0 = (
+                    (math.floor(self.t / period + 1e-9) + 1) * period if self.cfg.lockstep else self.t
+                )
+                self.log(f"sitl-mock: disturbances start at t = {self.t:.3f} s (the whole fleet is offboard)")
+            else:
+                return self._no_loads, 0.0
+        if self.t < self.loads_t0 - 1e-9:
+            return self._no_loads, 0.0
+        return self.loads, self.t - self.loads_t0
 
     def _receive(self, v: VehicleLink) -> None:
         for link in v.links:
@@ -400,6 +425,10 @@ class Fleet:
                 continue
             if stamp == v.released_stamp_ms:
                 v.answered_ms = stamp
+                v.engaged = True
+            elif not v.engaged and 0 < v.released_stamp_ms - stamp <= ENGAGE_WINDOW_MS:
+                # A client answering telemetry a little old: a free-running fleet outpaces
+                # its first answers. Engage now; the next boundary waits for the newest.
                 v.engaged = True
 
     # ------------------------------------------------------------------ autopilot -> physics

@@ -168,7 +168,16 @@ def _ground(s: FleetState, p: PlantParams) -> None:
         if s.landed[i] == 0.0 and (s.x[i, 5] < -CRASH_SPEED or tilt > CRASH_TILT):
             s.crashed[i] = 1.0
         s.x[i, 2] = s.ground_z[i]
-        for j in (3, 4, 5, 6, 7, 9, 10, 11):
+        s.x[i, 3] = 0.0
+        s.x[i, 4] = 0.0
+        if s.sp_thrust[i] > p.mass[i] * GRAVITY and s.mode[i] in (ATTITUDE, TORQUE) and s.crashed[i] == 0.0:
+            # Taking off with a tilted setpoint: the ground holds the height (and friction
+            # the place) while the attitude loop turns the vehicle; it leaves once the
+            # thrust's vertical part lifts it. Levelling it at every touch would pin it down.
+            s.x[i, 5] = max(s.x[i, 5], 0.0)
+            s.landed[i] = 0.0
+            continue
+        for j in (5, 6, 7, 9, 10, 11):
             s.x[i, j] = 0.0
         s.landed[i] = 1.0 if s.u[i] <= p.mass[i] * GRAVITY else 0.0
 
@@ -231,6 +240,10 @@ def advance(
             else:
                 thrust[i] = s.sp_thrust[i]
                 torque[i] = tau_rise[i] if s.companion[i] == COMPANION_RISE else tau_pd[i]
+            if s.landed[i] == 1.0:
+                # The ground holds the attitude: torque spent against it would only steal
+                # collective thrust in the mixer (airmode) and pin a tilted take-off down.
+                torque[i] = 0.0
         u, tau, _ = mix(thrust, torque, p)
         s.att_res[:, :] = torque - tau
         s.u[:] = u

@@ -1,0 +1,125 @@
+"""Reading YAML mappings with their file and key path, for the config readers: every
+problem is a ``QuadlinkError`` naming file, key path and what was expected."""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from .errors import QuadlinkError
+
+Vec3 = tuple[float, float, float]
+
+
+class Node:
+    """A mapping being read: remembers its file and key path and which keys were used."""
+
+    def __init__(self, data: Any, source: str, path: str) -> None:
+        self.source = source
+        self.path = path
+        if data is None:
+            data = {}
+        if not isinstance(data, Mapping):
+            self.fail(path, f"expected a mapping, got {show(data)}")
+        self.data: Mapping[str, Any] = data
+        self.used: set[str] = set()
+
+    def key(self, name: str) -> str:
+        return f"{self.path}.{name}" if self.path else name
+
+    def fail(self, key: str, msg: str) -> None:
+        raise QuadlinkError(f"{self.source}: {key or '(top level)'}: {msg}")
+
+    def has(self, name: str) -> bool:
+        return name in self.data
+
+    def raw(self, name: str, default: Any = None) -> Any:
+        self.used.add(name)
+        return self.data.get(name, default)
+
+    def child(self, name: str) -> Node:
+        return Node(self.raw(name), self.source, self.key(name))
+
+    def number(
+        self,
+        name: str,
+        default: float | None = None,
+        *,
+        minimum: float | None = None,
+        positive: bool = False,
+        optional: bool = False,
+    ) -> float:
+        value = self.raw(name, default)
+        if value is None and optional:
+            return math.nan
+        if value is None:
+            self.fail(self.key(name), "required: expected a number")
+        if isinstance(value, str):
+            # YAML 1.1 reads 3e-7 (no dot) as text; take it as the number it plainly is.
+            with contextlib.suppress(ValueError):
+                value = float(value)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            self.fail(self.key(name), f"expected a finite number, got {show(value)}")
+        if positive and not value > 0:
+            self.fail(self.key(name), f"expected a number > 0, got {show(value)}")
+        if minimum is not None and value < minimum:
+            self.fail(self.key(name), f"expected a number >= {minimum}, got {show(value)}")
+        return float(value)
+
+    def integer(self, name: str, default: int, *, minimum: int = 0) -> int:
+        value = self.raw(name, default)
+        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+            self.fail(self.key(name), f"expected a whole number >= {minimum}, got {show(value)}")
+        return int(value)
+
+    def boolean(self, name: str, default: bool) -> bool:
+        value = self.raw(name, default)
+        if not isinstance(value, bool):
+            self.fail(self.key(name), f"expected true or false, got {show(value)}")
+        return bool(value)
+
+    def choice(self, name: str, default: str, options: tuple[str, ...]) -> str:
+        value = self.raw(name, default)
+        if value not in options:
+            self.fail(self.key(name), f"expected one of {', '.join(options)}, got {show(value)}")
+        return str(value)
+
+    def string(self, name: str, default: str | None = None) -> str:
+        value = self.raw(name, default)
+        if not isinstance(value, str) or not value:
+            self.fail(self.key(name), f"expected a non-empty string, got {show(value)}")
+        return str(value)
+
+    def vector(
+        self, name: str, default: Vec3 | None = None, *, positive: bool = False, minimum: float | None = None
+    ) -> Vec3:
+        value = self.raw(name, default)
+        return vec3(value, self, self.key(name), positive=positive, minimum=minimum)
+
+    def finish(self) -> None:
+        unknown = sorted(set(self.data) - self.used)
+        if unknown:
+            known = ", ".join(sorted(self.used))
+            self.fail(self.key(str(unknown[0])), f"unknown key (known here: {known})")
+
+
+def show(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def vec3(value: Any, node: Node, key: str, *, positive: bool = False, minimum: float | None = None) -> Vec3:
+    ok = (
+        isinstance(value, (list, tuple))
+        and len(value) == 3
+        and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in value)
+    )
+    if not ok:
+        node.fail(key, f"expected a list of 3 numbers, got {show(value)}")
+    if positive and not all(x > 0 for x in value):
+        node.fail(key, f"expected 3 numbers > 0, got {show(value)}")
+    if minimum is not None and not all(x >= minimum for x in value):
+        node.fail(key, f"expected 3 numbers >= {minimum}, got {show(value)}")
+    return (float(value[0]), float(value[1]), float(value[2]))

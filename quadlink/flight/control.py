@@ -1,0 +1,152 @@
+"""One vehicle's outer loop on the flight side: the leader's position RISE or a follower's
+ISMC, fed with a state predicted to the moment the setpoint will act (DESIGN.md s6).
+
+Positions are world ENU [m], velocities [m/s], accelerations [m/s^2]; angles Euler ZYX
+ENU/FLU [rad]; thrust [N] until the thrust profile normalizes it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..control.constants import GRAVITY
+from ..control.follower import FollowerIsmc, formation_error
+from ..control.gains import GainSet
+from ..control.leader import LeaderRise, Limits
+from ..frames import rot_of_euler
+
+Array = NDArray[np.float64]
+
+MAX_PREDICTION_S = 0.25  # beyond this a prediction is a guess: the state is used as it is
+
+
+@dataclass
+class Kinematics:
+    """A vehicle's state at mission time t [s], and the acceleration last commanded."""
+
+    t: float
+    pos: Array  # (3,)
+    vel: Array  # (3,)
+    yaw: float
+    yaw_rate: float
+    accel_cmd: Array  # (3,)
+
+    def predicted(self, t: float) -> Kinematics:
+        """Forward (or back) to t on the commanded acceleration; yaw at its reported rate."""
+        dt = min(max(t - self.t, -MAX_PREDICTION_S), MAX_PREDICTION_S)
+        if dt == 0.0:
+            return self
+        return Kinematics(
+            t,
+            self.pos + self.vel * dt + 0.5 * self.accel_cmd * dt * dt,
+            self.vel + self.accel_cmd * dt,
+            self.yaw + self.yaw_rate * dt,
+            self.yaw_rate,
+            self.accel_cmd,
+        )
+
+
+@dataclass
+class Command:
+    """One tick's setpoint and what the law did to make it."""
+
+    eta_d: Array  # (3,) roll, pitch, yaw [rad]
+    thrust_n: float
+    flags: int  # TILT_LIMITED | THRUST_LIMITED
+    accel: Array  # (3,) the world acceleration this setpoint asks for [m/s^2]
+    e: Array  # (3,) the error the law saw
+    e_dot: Array
+    integral: Array  # RISE integral or ISMC adaptive term
+    residual: Array  # what the limits cut off (anti-windup)
+    v: Array  # (3,) thrust vector before limits [N]
+
+
+def commanded_accel(eta_d: Array, thrust_n: float, hover_thrust_n: float) -> Array:
+    """The world acceleration a thrust and attitude ask for, through the hover calibration."""
+    direction = rot_of_euler(float(eta_d[0]), float(eta_d[1]), float(eta_d[2]))[:, 2]
+    a = direction * thrust_n * GRAVITY / hover_thrust_n
+    a[2] -= GRAVITY
+    return a
+
+
+class OuterLoop:
+    """The leader's RISE or a follower's ISMC, with its own clock, for one vehicle."""
+
+    def __init__(self, role: str, gains: GainSet, limits: Limits, hover_thrust_n: float) -> None:
+        self.role = role
+        self.hover_thrust_n = hover_thrust_n
+        self.leader = LeaderRise(gains.position, limits) if role == "leader" else None
+        self.follower = (
+            FollowerIsmc(gains.formation, limits, np.array([hover_thrust_n])) if role != "leader" else None
+        )
+        self.last_t = -math.inf
+
+    def warm_up(self) -> None:
+        """Run the law once on dummy data, so that its kernels are compiled (or loaded from
+        the cache) now and not in the first tick of a lockstep flight."""
+        still = Kinematics(0.0, np.zeros(3), np.zeros(3), 0.0, 0.0, np.zeros(3))
+        z = np.zeros(3)
+        if self.leader is not None:
+            self.leader_step(0.0, still, z, z, 0.0)
+        else:
+            self.follower_step(0.0, still, still, z, z, 0.0)
+        self.reset()
+
+    def reset(self) -> None:
+        """On (re)entering offboard: integrators to zero, e2(0) taken again."""
+        if self.leader is not None:
+            self.leader.reset()
+        if self.follower is not None:
+            self.follower.reset()
+        self.last_t = -math.inf
+
+    def _clock(self, t: float) -> float:
+        # A shorter measured delay can move the prediction target back a little: the laws
+        # are stepped forward only, so such a tick counts as simultaneous with the last.
+        self.last_t = max(self.last_t, t)
+        return self.last_t
+
+    def leader_step(
+        self, t: float, state: Kinematics, ref_pos: Array, ref_vel: Array, yaw_d: float
+    ) -> Command:
+        assert self.leader is not None
+        e1 = (ref_pos - state.pos).reshape(1, 3)
+        e1_dot = (ref_vel - state.vel).reshape(1, 3)
+        eta_d, u, v, flags = self.leader.update(self._clock(t), e1, e1_dot, np.array([yaw_d]))
+        return self._command(eta_d[0], float(u[0]), int(flags[0]), e1[0], e1_dot[0], v[0])
+
+    def follower_step(
+        self, t: float, state: Kinematics, leader: Kinematics, offset: Array, offset_rate: Array, yaw_d: float
+    ) -> Command:
+        assert self.follower is not None
+        e, e_dot = formation_error(
+            leader.pos.reshape(1, 3),
+            leader.vel.reshape(1, 3),
+            np.array([leader.yaw]),
+            np.array([leader.yaw_rate]),
+            offset.reshape(1, 3),
+            offset_rate.reshape(1, 3),
+            state.pos.reshape(1, 3),
+            state.vel.reshape(1, 3),
+        )
+        eta_d, u, _a, v, flags = self.follower.update(self._clock(t), e, e_dot, np.array([yaw_d]))
+        return self._command(eta_d[0], float(u[0]), int(flags[0]), e[0], e_dot[0], v[0])
+
+    def _command(self, eta_d: Array, u: float, flags: int, e: Array, e_dot: Array, v: Array) -> Command:
+        law = self.leader if self.leader is not None else self.follower
+        integral = law.integral[0] if isinstance(law, LeaderRise) else law.p_hat[0]  # type: ignore[union-attr]
+        return Command(
+            eta_d=eta_d.copy(),
+            thrust_n=u,
+            flags=flags,
+            accel=commanded_accel(eta_d, u, self.hover_thrust_n),
+            e=e.copy(),
+            e_dot=e_dot.copy(),
+            integral=integral.copy(),
+            residual=law.residual[0].copy(),  # type: ignore[union-attr]
+            v=v.copy(),
+        )

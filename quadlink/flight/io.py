@@ -1,0 +1,70 @@
+"""The flight's links: draining every vehicle's socket without blocking, waiting on
+conditions while the per-telemetry work goes on, and the log-only messages (the controller's
+signals and events) written into the same ``.tlog`` as the traffic."""
+
+from __future__ import annotations
+
+import select
+import time
+from collections.abc import Callable
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from ..errors import FlightError
+from ..flightlog import TlogWriter
+from ..mavlink.connection import SOURCE_COMPONENT, SOURCE_SYSTEM
+from .vehicle import FlightVehicle
+
+Log = Callable[[str], None]
+
+
+class FlightIO:
+    def __init__(self, vehicles: list[FlightVehicle], tlog: TlogWriter, log: Log) -> None:
+        self.vehicles = vehicles
+        self.tlog = tlog
+        self.log = log
+        # Our own messages for the log only (never sent): signals, events, the vehicle table.
+        self._log_encoder = mav.MAVLink(None, srcSystem=SOURCE_SYSTEM, srcComponent=SOURCE_COMPONENT)
+        self.stop_requested = False
+        self.last_rx_wall = time.monotonic()
+
+    def log_message(self, msg: Any) -> None:
+        self.tlog.write(msg.pack(self._log_encoder))
+
+    def log_text(self, text: str, severity: int = mav.MAV_SEVERITY_INFO) -> None:
+        self.log_message(mav.MAVLink_statustext_message(severity, text.encode()[:50]))
+
+    def pump(self, timeout_s: float) -> int:
+        """Wait up to timeout_s for traffic, then drain every link; returns messages read."""
+        fds = {v.session.link.fileno(): v for v in self.vehicles}
+        try:
+            readable, _, _ = select.select(list(fds), [], [], max(0.0, timeout_s))
+        except (OSError, ValueError):
+            readable = list(fds)
+        count = 0
+        wall = time.monotonic()
+        for fd in readable:
+            v = fds[fd]
+            for m in v.session.link.recv():
+                v.session.handle(m, wall)
+                count += 1
+        if count:
+            self.last_rx_wall = wall
+        for v in self.vehicles:
+            v.session.poll(wall)
+        return count
+
+    def service(self) -> None:
+        """Work done on every pass of every wait: overridden by the flight loop."""
+
+    def wait_for(self, what: str, done: Callable[[], bool], timeout_s: float, poll_s: float = 0.002) -> None:
+        """Pump (and service) until done() or the timeout, which raises FlightError(what)."""
+        deadline = time.monotonic() + timeout_s
+        while not done():
+            if self.stop_requested:
+                raise KeyboardInterrupt
+            if time.monotonic() > deadline:
+                raise FlightError(what)
+            self.pump(poll_s)
+            self.service()

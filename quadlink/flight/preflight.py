@@ -1,0 +1,279 @@
+"""Before anything flies: identify each vehicle, set up its streams, read and set the
+parameters that change what a setpoint means, put it in the world frame, and check it."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from ..config import Scenario
+from ..errors import FlightError
+from ..frames import geodetic_to_enu
+from ..mavlink.codec import ThrustProfile
+from ..mavlink.session import ARDUPILOT, PX4, Pending
+from .io import FlightIO
+from .vehicle import FlightVehicle
+
+GRAVITY = 9.81
+STREAM_CHECK_S = 0.5  # vehicle seconds of telemetry the stream-rate check looks at
+GUID_OPTIONS_THRUST = 8  # ArduPilot: SET_ATTITUDE_TARGET thrust is thrust, not a climb rate
+
+
+@dataclass
+class Check:
+    name: str
+    ok: bool
+    detail: str
+
+
+def where(v: FlightVehicle) -> str:
+    return f"{v.name} ({v.session.link.url})"
+
+
+def wait_heartbeats(io: FlightIO, timeout_s: float) -> None:
+    def all_heard() -> bool:
+        return all(v.session.heartbeat is not None for v in io.vehicles)
+
+    try:
+        io.wait_for("", all_heard, timeout_s, poll_s=0.05)
+    except FlightError:
+        silent = [v for v in io.vehicles if v.session.heartbeat is None]
+        names = ", ".join(where(v) for v in silent)
+        raise FlightError(f"{names}: no HEARTBEAT from an autopilot within {timeout_s:g} s") from None
+    for v in io.vehicles:
+        s = v.session
+        if s.autopilot not in (PX4, ARDUPILOT):
+            raise FlightError(f"{where(v)}: {s.autopilot} is neither PX4 nor ArduPilot")
+        if v.cfg.autopilot != "auto" and v.cfg.autopilot != s.autopilot:
+            raise FlightError(f"{where(v)}: the config says {v.cfg.autopilot}, the vehicle is {s.autopilot}")
+        io.log(f"  {v.name}: {s.autopilot} system {s.sysid} on {s.link.url}, mode {s.mode_name}")
+
+
+def _resolve(io: FlightIO, pendings: list[tuple[FlightVehicle, Pending]], timeout_s: float) -> None:
+    io.wait_for("", lambda: all(p.done for _, p in pendings), timeout_s)
+
+
+def setup_streams(io: FlightIO, telemetry_hz: float, timeout_s: float) -> None:
+    """Ask for the telemetry the loop needs, at its rate; check the answers and the rates."""
+    streams = [
+        (mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, telemetry_hz, True),
+        (mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, telemetry_hz, True),
+        (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 5.0, False),
+        (mav.MAVLINK_MSG_ID_SYS_STATUS, 1.0, False),
+        (mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0, False),
+    ]
+    for msg_id, hz, required in streams:
+        pend = [(v, v.session.set_message_interval(msg_id, hz)) for v in io.vehicles]
+        _resolve(io, pend, timeout_s)
+        name = mav.mavlink_map[msg_id].msgname
+        for v, p in pend:
+            if not p.ok and required:
+                raise FlightError(f"{where(v)}: {name} at {hz:g} Hz refused: {p.error}")
+            if not p.ok:
+                io.log(f"  {v.name}: warning: {name} at {hz:g} Hz: {p.error}")
+    for v in io.vehicles:
+        v.session.telemetry.position_stamps.clear()
+
+    def enough() -> bool:
+        return all(
+            len(s) >= 5 and s[-1] - s[0] >= STREAM_CHECK_S * 1000.0
+            for s in (v.session.telemetry.position_stamps for v in io.vehicles)
+        )
+
+    try:
+        io.wait_for("", enough, timeout_s)
+    except FlightError:
+        slow = [v for v in io.vehicles if len(v.session.telemetry.position_stamps) < 5]
+        raise FlightError(
+            f"{', '.join(where(v) for v in slow)}: LOCAL_POSITION_NED does not arrive "
+            f"(requested {telemetry_hz:g} Hz)"
+        ) from None
+    for v in io.vehicles:
+        rate = v.session.telemetry.position_rate_hz()
+        if rate < 0.8 * telemetry_hz:
+            raise FlightError(
+                f"{where(v)}: LOCAL_POSITION_NED arrives at {rate:.1f} Hz (vehicle time), "
+                f"{telemetry_hz:g} Hz requested"
+            )
+        if v.session.telemetry.attitude is None:
+            raise FlightError(f"{where(v)}: no ATTITUDE_QUATERNION")
+
+
+def read_parameters(io: FlightIO, s: Scenario, timeout_s: float) -> list[Check]:
+    """PX4: report COM_OF_LOSS_T and COM_OBL_RC_ACT. ArduPilot: set GUID_OPTIONS bit 3 and
+    read it back. Both: the hover throttle when the config leaves it to the vehicle."""
+    checks: list[Check] = []
+    for v in io.vehicles:
+        names = ["COM_OF_LOSS_T", "COM_OBL_RC_ACT", "MPC_THR_HOVER"] if v.session.autopilot == PX4 else []
+        if v.session.autopilot == ARDUPILOT:
+            names = ["GUID_OPTIONS", "GUID_TIMEOUT", "MOT_THST_HOVER"]
+        pend = [(v, v.session.read_param(n)) for n in names]
+        _resolve(io, pend, timeout_s)
+        got = {n: p.value for n, (_, p) in zip(names, pend, strict=True) if p.ok}
+        if v.session.autopilot == PX4:
+            checks.append(_px4_params(v, got))
+        else:
+            checks.append(_ardupilot_guid_options(io, v, got, timeout_s))
+        hover_param = "MPC_THR_HOVER" if v.session.autopilot == PX4 else "MOT_THST_HOVER"
+        hover = v.cfg.hover_throttle if v.cfg.hover_throttle is not None else got.get(hover_param)
+        if hover is None or not 0.05 < hover < 0.95:
+            raise FlightError(
+                f"{where(v)}: no hover throttle: set vehicles[].hover_throttle or {hover_param}"
+            )
+        if v.cfg.hover_throttle is None and v.session.autopilot == ARDUPILOT:
+            io.log(
+                f"  {v.name}: warning: hover throttle from MOT_THST_HOVER ({hover:.3f}); ArduPilot's real "
+                "hover is often lower (SITL: 0.355 against 0.39): set vehicles[].hover_throttle"
+            )
+        v.profile = ThrustProfile(float(hover), s.airframe.mass_kg * GRAVITY)
+    return checks
+
+
+def _px4_params(v: FlightVehicle, got: dict[str, float | None]) -> Check:
+    loss_t = got.get("COM_OF_LOSS_T")
+    action = got.get("COM_OBL_RC_ACT")
+    actions = {0: "position hold", 1: "altitude hold", 2: "manual", 3: "return", 4: "land", 5: "hold"}
+    if loss_t is None or action is None:
+        return Check(
+            f"{v.name}: offboard-loss parameters", False, "COM_OF_LOSS_T / COM_OBL_RC_ACT unreadable"
+        )
+    what = actions.get(round(action), f"action {action:g}")
+    return Check(
+        f"{v.name}: offboard loss", True, f"after COM_OF_LOSS_T = {loss_t:g} s: {what} (COM_OBL_RC_ACT)"
+    )
+
+
+def _ardupilot_guid_options(
+    io: FlightIO, v: FlightVehicle, got: dict[str, float | None], timeout_s: float
+) -> Check:
+    value = got.get("GUID_OPTIONS")
+    if value is None:
+        raise FlightError(
+            f"{where(v)}: GUID_OPTIONS unreadable: refusing to fly (thrust would be a climb rate)"
+        )
+    if not int(value) & GUID_OPTIONS_THRUST:
+        p = v.session.write_param("GUID_OPTIONS", float(int(value) | GUID_OPTIONS_THRUST), integer=True)
+        _resolve(io, [(v, p)], timeout_s)
+        back = v.session.read_param("GUID_OPTIONS")
+        _resolve(io, [(v, back)], timeout_s)
+        if not back.ok or back.value is None or not int(back.value) & GUID_OPTIONS_THRUST:
+            raise FlightError(
+                f"{where(v)}: GUID_OPTIONS bit 3 did not stick (reads {back.value}): refusing to fly, "
+                "SET_ATTITUDE_TARGET thrust would be read as a climb rate"
+            )
+        value = back.value
+    timeout = got.get("GUID_TIMEOUT")
+    return Check(
+        f"{v.name}: GUID_OPTIONS",
+        True,
+        f"{int(value)} (bit 3 set: thrust is thrust); GUID_TIMEOUT "
+        f"{'?' if timeout is None else f'{timeout:g}'} s",
+    )
+
+
+def place_in_world(io: FlightIO, s: Scenario, timeout_s: float, spawn_origins: bool) -> None:
+    """Each vehicle's local origin in the world ENU frame: from HOME_POSITION against a common
+    GPS origin, or from the config's offsets. A vehicle whose origin is unknown does not fly."""
+    if s.flight.world_frame == "offsets":
+        for v in io.vehicles:
+            origin = v.cfg.spawn_enu_m if spawn_origins else v.cfg.origin_enu_m
+            v.origin_enu = np.array(origin, dtype=np.float64)
+        return
+    for v in io.vehicles:
+        if v.session.telemetry.home is None:
+            v.session.request_message(mav.MAVLINK_MSG_ID_HOME_POSITION)
+    try:
+        io.wait_for("", lambda: all(v.session.telemetry.home is not None for v in io.vehicles), timeout_s)
+    except FlightError:
+        missing = [where(v) for v in io.vehicles if v.session.telemetry.home is None]
+        raise FlightError(
+            f"{', '.join(missing)}: no HOME_POSITION within {timeout_s:g} s: its origin is unknown, "
+            "it does not fly (or use world.frame: offsets)"
+        ) from None
+    leader = next(v for v in io.vehicles if v.role == "leader")
+    assert leader.session.telemetry.home is not None
+    h0 = leader.session.telemetry.home
+    origin = s.flight.gps_origin or (h0.lat_deg, h0.lon_deg, h0.alt_m)
+    for v in io.vehicles:
+        h = v.session.telemetry.home
+        assert h is not None
+        v.origin_enu = geodetic_to_enu(h.lat_deg, h.lon_deg, h.alt_m, origin)
+    io.log(f"  world origin: lat {origin[0]:.7f}, lon {origin[1]:.7f}, alt {origin[2]:.2f} m")
+
+
+def checks(io: FlightIO, s: Scenario, starts: dict[str, np.ndarray]) -> list[Check]:
+    """Telemetry fresh, position valid, battery, ground, the formation's geometry."""
+    out: list[Check] = []
+    timeout = s.flight.telemetry_timeout_s
+    newest = max(v.session.telemetry.position_wall for v in io.vehicles)
+    for v in io.vehicles:
+        t = v.session.telemetry
+        age = newest - t.position_wall
+        out.append(
+            Check(
+                f"{v.name}: telemetry fresh", age < timeout and t.attitude is not None, f"{age * 1e3:.0f} ms"
+            )
+        )
+        pos = v.world_position()
+        ok = pos is not None and bool(np.all(np.isfinite(pos)))
+        detail = "unknown" if pos is None else "[" + ", ".join(f"{c:.2f}" for c in pos) + "] m (world ENU)"
+        out.append(Check(f"{v.name}: position valid", ok, detail))
+        if t.battery_remaining is not None and t.battery_remaining >= 0:
+            pct = t.battery_remaining
+            out.append(Check(f"{v.name}: battery", pct >= s.flight.battery_min_pct, f"{pct} %"))
+        if s.flight.start == "ground" and t.landed_state not in (None, mav.MAV_LANDED_STATE_UNDEFINED):
+            ground = t.landed_state == mav.MAV_LANDED_STATE_ON_GROUND
+            out.append(Check(f"{v.name}: on the ground", ground, "landed" if ground else "in the air"))
+        if v.session.armed:
+            out.append(Check(f"{v.name}: disarmed", False, "already armed: someone else is flying it"))
+        if pos is not None and v.name in starts:
+            gap = float(np.linalg.norm((pos - starts[v.name])[:2]))
+            out.append(
+                Check(f"{v.name}: at its start", gap < 2.0, f"{gap:.2f} m from where the formation starts it")
+            )
+    out += formation_checks(s)
+    return out
+
+
+def desired_positions(s: Scenario, t: np.ndarray) -> np.ndarray:
+    """Where the formation puts every vehicle (T, n, 3), leader first, over times t."""
+    ref = s.reference(t)
+    d, _ = s.formation.offsets(t)
+    c, sn = np.cos(ref.yaw), np.sin(ref.yaw)
+    world = np.empty_like(d)
+    world[..., 0] = c[:, None] * d[..., 0] - sn[:, None] * d[..., 1]
+    world[..., 1] = sn[:, None] * d[..., 0] + c[:, None] * d[..., 1]
+    world[..., 2] = d[..., 2]
+    return np.concatenate([ref.pos[:, None, :], ref.pos[:, None, :] + world], axis=1)
+
+
+def formation_checks(s: Scenario) -> list[Check]:
+    """Desired positions over the whole mission: pairwise separation and the geofence. The
+    leader's yaw is taken as the reference's (it is what the leader is asked to hold)."""
+    t = np.arange(0.0, s.duration_s + 1e-9, 0.1)
+    pos = desired_positions(s, t)
+    lim = s.limits
+    closest = math.inf
+    for i, j in itertools.combinations(range(pos.shape[1]), 2):
+        closest = min(closest, float(np.min(np.linalg.norm(pos[:, i] - pos[:, j], axis=1))))
+    out = [
+        Check(
+            "formation: separation",
+            closest >= lim.min_separation_m,
+            f"closest desired pair {closest:.2f} m (limit {lim.min_separation_m:g} m)",
+        )
+    ]
+    if lim.geofence_min_enu_m is not None and lim.geofence_max_enu_m is not None:
+        lo, hi = np.array(lim.geofence_min_enu_m), np.array(lim.geofence_max_enu_m)
+        inside = bool(np.all((pos >= lo) & (pos <= hi)))
+        span = f"{_vec(pos.min(axis=(0, 1)))} .. {_vec(pos.max(axis=(0, 1)))}"
+        out.append(Check("formation: inside the geofence", inside, f"desired positions span {span} m"))
+    return out
+
+
+def _vec(x: np.ndarray) -> str:
+    return "[" + ", ".join(f"{c:.1f}" for c in x) + "]"

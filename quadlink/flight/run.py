@@ -1,0 +1,559 @@
+"""``quadlink fly``: connect, check, arm, fly the formation, land, report (DESIGN.md s3).
+
+Every control tick is clocked by a vehicle's own telemetry: a new LOCAL_POSITION_NED is a
+tick for that vehicle, its stamp (on the fleet's clock) is the tick's time, and the tick ends
+in one SET_ATTITUDE_TARGET that echoes the stamp. A follower's tick uses the leader's newest
+state predicted to the same moment; with ``flight.prediction`` both are predicted over the
+vehicle's measured loop delay to when the setpoint will act.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from ..config import Scenario
+from ..control.leader import Limits
+from ..errors import FlightError
+from ..flightlog import TlogWriter
+from ..mavlink import codec
+from ..mavlink.connection import Link
+from ..mavlink.session import PX4, Session
+from . import preflight
+from .control import Kinematics, OuterLoop
+from .io import FlightIO, Log
+from .record import Track, metrics_document
+from .status import StatusView
+from .vehicle import FLYING, HOLDING, LANDED, LANDING, LOST, RELEASED, WAITING, Event, FlightVehicle
+
+GRAVITY = 9.81
+STREAM_BEFORE_OFFBOARD_S = 1.2  # PX4: setpoints must stream > 1 s before OFFBOARD is taken
+LEADER_WAIT_S = 0.003  # wall time a follower's tick may wait for the leader's same-time state
+OFFSET_SAMPLES = 64
+
+# phases
+CONNECTING, STREAMING, MISSION, ENDING = "connecting", "streaming", "mission", "ending"
+
+
+@dataclass
+class FlightResult:
+    metrics: dict[str, Any]
+    events: list[Event]
+    completed: bool  # the mission ran to its end
+    interrupted: bool
+    ok: bool  # completed, nobody lost, released, fenced or too close, nothing diverged
+    tlog_path: str
+    delays_ms: dict[str, float | None] = field(default_factory=dict)
+
+
+class Flight(FlightIO):
+    def __init__(
+        self, s: Scenario, urls: dict[str, str], tlog: TlogWriter, log: Log, *, embedded: bool = False
+    ) -> None:
+        self.s = s
+        self.embedded = embedded
+        vehicles = []
+        order = [v for v in s.vehicles if v.role == "leader"] + [v for v in s.vehicles if v.role != "leader"]
+        for i, vc in enumerate(order):
+            link = Link(urls[vc.name], tlog, connect_timeout_s=s.flight.connect_timeout_s)
+            vehicles.append(FlightVehicle(i, vc, Session(vc.name, link, vc.autopilot, vc.sysid)))
+        super().__init__(vehicles, tlog, log)
+        self.leader = vehicles[0]
+        self.phase = CONNECTING
+        self.t0_ms: float | None = None  # mission start on the fleet clock
+        self.events: list[Event] = []
+        self.tracks = [Track() for _ in vehicles]
+        self.status = StatusView(self, s.flight.status_hz)
+        self.mission_end_reason = ""
+        self.leader_lost_at: float | None = None
+        self._next_timesync: dict[int, float] = {}
+        self._hz = s.flight.telemetry_hz or s.rates.outer_hz
+        self._period_ms = 1000.0 / s.rates.outer_hz
+        self._offboard: list[tuple[FlightVehicle, Any]] = []
+        self._taking_off = False
+
+    # ------------------------------------------------------------------ the whole flight
+    def run(self, duration_s: float | None = None) -> FlightResult:
+        s = self.s
+        duration = duration_s if duration_s is not None else s.duration_s
+        interrupted = False
+        completed = False
+        try:
+            self._prepare()
+            self._engage()
+            completed = self._mission(duration)
+        except KeyboardInterrupt:
+            interrupted = True
+            self.log("quadlink fly: interrupted: landing every vehicle")
+        finally:
+            self.stop_requested = False
+            try:
+                self._land_all()
+            except KeyboardInterrupt:
+                interrupted = True
+                self.log("quadlink fly: interrupted again: not waiting for the landings")
+            self.status.close()
+            for v in self.vehicles:
+                v.session.link.close()
+        return self._result(completed, interrupted)
+
+    def _prepare(self) -> None:
+        s, f = self.s, self.s.flight
+        self.log(f"quadlink fly: {s.name}: {len(self.vehicles)} vehicles, waiting for their heartbeats")
+        preflight.wait_heartbeats(self, f.connect_timeout_s)
+        preflight.setup_streams(self, self._hz, f.preflight_timeout_s)
+        checks = preflight.read_parameters(self, s, f.preflight_timeout_s)
+        preflight.place_in_world(self, s, f.preflight_timeout_s, spawn_origins=self.embedded)
+        for v in self.vehicles:
+            assert v.profile is not None
+            limits = Limits(
+                s.limits.max_tilt_rad,
+                s.limits.thrust_min_weight * v.profile.weight_n,
+                min(s.limits.thrust_max_weight * v.profile.weight_n, v.profile.max_thrust_n),
+            )
+            v.loop = OuterLoop(v.role, s.gains, limits, v.profile.weight_n)
+            v.loop.warm_up()
+        start = self._start_positions()
+        checks += preflight.checks(self, s, start)
+        failed = [c for c in checks if not c.ok]
+        for c in checks:
+            self.log(f"  {'PASS' if c.ok else 'FAIL'}  {c.name}: {c.detail}")
+        if failed:
+            raise FlightError(
+                f"pre-flight: {len(failed)} check(s) failed, first: {failed[0].name}: {failed[0].detail}"
+            )
+        for v in self.vehicles:
+            self.log_text(f"ql vehicle {v.index} {v.name} {v.role} sysid {v.session.sysid}")
+
+    def _start_positions(self) -> dict[str, np.ndarray]:
+        pos = preflight.desired_positions(self.s, np.array([0.0]))[0] + self._ref_shift()
+        return {v.name: pos[v.index] for v in self.vehicles}
+
+    def _ref_shift(self) -> np.ndarray:
+        if self.s.flight.start == "takeoff":
+            return np.array([0.0, 0.0, self.s.flight.takeoff_altitude_m])
+        return np.zeros(3)
+
+    # ------------------------------------------------------------------ arming
+    def _engage(self) -> None:
+        f = self.s.flight
+        self.phase = STREAMING
+        for v in self.vehicles:
+            v.stream_first_ms = v.stream_last_ms = -1
+        self.wait_for(
+            "setpoint stream: telemetry stopped",
+            lambda: all(
+                v.stream_last_ms - v.stream_first_ms >= STREAM_BEFORE_OFFBOARD_S * 1000 for v in self.vehicles
+            ),
+            f.preflight_timeout_s,
+        )
+        self._command_all("arming", lambda v: v.session.arm(True))
+        if f.start == "takeoff":
+            self._takeoff()
+        # The mission starts in service(), in the same pass that reads the last accepted
+        # COMMAND_ACK: the telemetry that came with it is the mission's first tick.
+        self._offboard = [(v, v.session.set_offboard()) for v in self.vehicles]
+        self.wait_for(
+            "switching to offboard: no answer", lambda: self.phase == MISSION, f.preflight_timeout_s
+        )
+        self.log("quadlink fly: every vehicle armed and in offboard: mission started")
+
+    def _start_mission(self) -> None:
+        bad = [(v, p) for v, p in self._offboard if not p.ok]
+        if bad:
+            v, p = bad[0]
+            raise FlightError(f"{preflight.where(v)}: switching to offboard refused: {p.error}")
+        lp = self.leader.session.telemetry.position
+        assert lp is not None
+        newest = self.leader.fleet_time_s(lp.stamp_ms) * 1000.0
+        self.t0_ms = newest if self.leader.session.new_position else newest + self._period_ms
+        for v in self.vehicles:
+            assert v.loop is not None
+            v.loop.reset()
+            v.state = FLYING
+            v.offboard_seen = False
+            if v.kin is not None and v.kin_stamp_ms >= 0:  # re-stamped on the mission clock
+                v.kin.t = self._mission_time(v, v.kin_stamp_ms)
+            # Lags measured while the fleet ran free (before our stream paced it) are not the
+            # loop's: keep only the ones measured while streaming.
+            if len(v.session.lag_samples) > 4:
+                recent = list(v.session.lag_samples)[-4:]
+                v.session.lag_samples.clear()
+                v.session.lag_samples.extend(recent)
+        self.phase = MISSION
+
+    def _command_all(self, what: str, send: Any) -> None:
+        pend = [(v, send(v)) for v in self.vehicles]
+        self.wait_for(
+            f"{what}: no answer", lambda: all(p.done for _, p in pend), self.s.flight.preflight_timeout_s
+        )
+        bad = [(v, p) for v, p in pend if not p.ok]
+        if bad:
+            v, p = bad[0]
+            raise FlightError(f"{preflight.where(v)}: {what} refused: {p.error}")
+
+    def _takeoff(self) -> None:
+        alt = self.s.flight.takeoff_altitude_m
+        if self.vehicles[0].session.autopilot != PX4:  # ArduPilot takes off in GUIDED
+            self._command_all("switching to GUIDED", lambda v: v.session.set_offboard())
+        self._taking_off = True
+        self._command_all("take-off", lambda v: v.session.takeoff(alt))
+
+        def up() -> bool:
+            return all((p := v.world_position()) is not None and p[2] >= alt - 0.3 for v in self.vehicles)
+
+        self.wait_for(f"take-off to {alt:g} m: not reached", up, self.s.flight.preflight_timeout_s + 60.0)
+        self._taking_off = False
+
+    # ------------------------------------------------------------------ the mission
+    def _mission(self, duration: float) -> bool:
+        while not self.stop_requested:
+            self.pump(0.002)
+            self.service()
+            if self.mission_end_reason:
+                self.log(f"quadlink fly: mission ended early: {self.mission_end_reason}")
+                return False
+            now = self._mission_now()
+            if now is not None and now >= duration:
+                return True
+            if time.monotonic() - self.last_rx_wall > self.s.flight.connect_timeout_s:
+                self._event(None, f"no telemetry from any vehicle for {self.s.flight.connect_timeout_s:g} s")
+                return False
+        raise KeyboardInterrupt
+
+    def _mission_now(self) -> float | None:
+        if self.t0_ms is None:
+            return None
+        alive = [v for v in self.vehicles if v.state != LOST and v.kin is not None]
+        if not alive:
+            return None
+        return max(v.kin.t for v in alive if v.kin is not None)
+
+    def service(self) -> None:
+        wall = time.monotonic()
+        if self.phase == STREAMING and self._offboard and all(p.done for _, p in self._offboard):
+            self._start_mission()
+        for v in self.vehicles:
+            if not v.session.new_position or v.session.telemetry.attitude is None:
+                continue
+            if self._should_wait_for_leader(v, wall):
+                continue
+            v.session.new_position = False
+            v.pending_since = None
+            self._on_telemetry(v)
+        if self.phase == MISSION:
+            self._watch()
+        self.status.maybe_draw()
+
+    def _should_wait_for_leader(self, v: FlightVehicle, wall: float) -> bool:
+        """A follower's tick waits (a few ms at most) for the leader's state of the same time."""
+        if self.phase != MISSION or v.role == "leader" or v.state != FLYING or self.leader.state != FLYING:
+            return False
+        p, lp = v.session.telemetry.position, self.leader.session.telemetry.position
+        if p is None or lp is None:
+            return False
+        if self.leader.fleet_time_s(lp.stamp_ms) >= v.fleet_time_s(p.stamp_ms) - 1e-6:
+            return False
+        if v.pending_since is None:
+            v.pending_since = wall
+        return wall - v.pending_since < LEADER_WAIT_S
+
+    def _on_telemetry(self, v: FlightVehicle) -> None:
+        s = v.session
+        p, a = s.telemetry.position, s.telemetry.attitude
+        assert p is not None and a is not None
+        if self.phase in (CONNECTING, STREAMING):
+            self._estimate_clock_offset(v)
+        t = self._mission_time(v, p.stamp_ms)
+        origin = v.origin_enu if v.origin_enu is not None else np.zeros(3)
+        accel = v.last_command.accel if v.last_command is not None and v.state == FLYING else np.zeros(3)
+        v.kin_stamp_ms = p.stamp_ms
+        v.kin = Kinematics(
+            t, origin + p.pos_local_enu, p.vel_enu, float(a.euler_enu_flu[2]), float(a.euler_rates[2]), accel
+        )
+        if self.phase in (CONNECTING, STREAMING) or (self.phase == MISSION and v.state == WAITING):
+            self._maybe_timesync(v, p.stamp_ms)
+            self._send_idle(v, p.stamp_ms)
+            return
+        # TIMESYNC goes before the setpoint: a lockstep simulator reads up to the setpoint that
+        # answers it, and a request behind it would be read a period late and look like delay.
+        self._maybe_timesync(v, p.stamp_ms)
+        if self.phase == MISSION and v.state == FLYING and self.t0_ms is not None:
+            self._control_tick(v, p.stamp_ms)
+
+    def _mission_time(self, v: FlightVehicle, stamp_ms: int) -> float:
+        if self.t0_ms is None:
+            return -math.inf
+        return v.fleet_time_s(stamp_ms) - self.t0_ms * 1e-3
+
+    def _estimate_clock_offset(self, v: FlightVehicle) -> None:
+        """Its clock against the leader's, from stamps arriving together (median: robust to
+        jitter). Frozen once the mission starts, so a lost leader cannot drag it."""
+        lp = self.leader.session.telemetry.position
+        p = v.session.telemetry.position
+        if v is self.leader or lp is None or p is None:
+            return
+        v.offset_samples.append(float(p.stamp_ms - lp.stamp_ms))
+        del v.offset_samples[:-OFFSET_SAMPLES]
+        v.clock_offset_ms = float(np.median(v.offset_samples))
+
+    def _send_idle(self, v: FlightVehicle, stamp_ms: int) -> None:
+        """Before the mission, every telemetry is answered (PX4 takes OFFBOARD only from a
+        running stream; a lockstep simulator paces itself by the answers): level at the
+        current heading, idle thrust on the ground, hover thrust in the air (after a take-off)
+        so that the switch to offboard is seamless. Never to a vehicle someone else armed,
+        nor during an ArduPilot take-off (GUIDED would take the setpoint over the climb)."""
+        s = v.session
+        a = s.telemetry.attitude
+        assert a is not None
+        if (s.armed and self.phase == CONNECTING) or (self._taking_off and s.autopilot != PX4):
+            return
+        airborne = s.telemetry.landed_state == mav.MAV_LANDED_STATE_IN_AIR and s.armed
+        thrust = v.profile.hover_throttle if airborne and v.profile is not None else 0.0
+        s.link.send(
+            codec.attitude_target(s.sysid, stamp_ms, np.array([0.0, 0.0, a.euler_enu_flu[2]]), thrust)
+        )
+        if stamp_ms - v.stream_last_ms > 400 or v.stream_first_ms < 0:
+            v.stream_first_ms = stamp_ms  # a new stream: PX4 wants one unbroken for > 1 s
+        v.stream_last_ms = stamp_ms
+
+    def _control_tick(self, v: FlightVehicle, stamp_ms: int) -> None:
+        assert v.kin is not None and v.loop is not None and v.profile is not None
+        s = self.s
+        horizon = (v.session.lag_s or 0.0) if s.flight.prediction else 0.0
+        t_act = v.kin.t + horizon
+        state = v.kin.predicted(t_act)
+        ref = s.reference(np.array([t_act]))
+        shift = self._ref_shift()
+        if v.role == "leader":
+            cmd = v.loop.leader_step(t_act, state, ref.pos[0] + shift, ref.vel[0], float(ref.yaw[0]))
+        else:
+            leader = self._leader_at(t_act)
+            if leader is None:
+                return
+            d, dd = s.formation.offsets(np.array([t_act]))
+            slot = self._slot(v)
+            cmd = v.loop.follower_step(t_act, state, leader, d[0, slot], dd[0, slot], float(ref.yaw[0]))
+        if not self._fenced(v):
+            thrust = v.profile.normalized(cmd.thrust_n)
+            v.session.link.send(codec.attitude_target(v.session.sysid, stamp_ms, cmd.eta_d, thrust))
+            v.last_command, v.last_thrust_norm = cmd, thrust
+            v.ticks += 1
+            v.clamps += int(cmd.flags != 0)
+            self._record(v, cmd, horizon, thrust)
+
+    def _slot(self, v: FlightVehicle) -> int:
+        return v.index - 1  # followers are in formation-slot order after the leader
+
+    def _leader_at(self, t: float) -> Kinematics | None:
+        k = self.leader.kin
+        return None if k is None else k.predicted(t)
+
+    def _record(self, v: FlightVehicle, cmd: Any, horizon: float, thrust: float) -> None:
+        """The error at the telemetry's own time from reported states, and the signals."""
+        assert v.kin is not None
+        k = v.kin
+        if v.role == "leader":
+            ref = self.s.reference(np.array([k.t]))
+            err = ref.pos[0] + self._ref_shift() - k.pos
+        else:
+            lk = self._leader_at(k.t)
+            assert lk is not None
+            d, _ = self.s.formation.offsets(np.array([k.t]))
+            off = d[0, self._slot(v)]
+            c, sn = math.cos(lk.yaw), math.sin(lk.yaw)
+            err = lk.pos + np.array([c * off[0] - sn * off[1], sn * off[0] + c * off[1], off[2]]) - k.pos
+        a = v.session.telemetry.attitude
+        assert a is not None
+        att_err = v.last_command.eta_d - a.euler_enu_flu if v.last_command is not None else np.zeros(3)
+        att_err[2] = (att_err[2] + math.pi) % (2 * math.pi) - math.pi
+        self.tracks[v.index].add(k.t, err, v.tilt_rad(), cmd.flags, att_err)
+        if self.s.flight.signals:
+            values = np.concatenate(
+                [
+                    [k.t],
+                    cmd.e,
+                    cmd.e_dot,
+                    cmd.integral,
+                    cmd.residual,
+                    cmd.v,
+                    [cmd.thrust_n],
+                    cmd.eta_d,
+                    [thrust, cmd.flags, horizon],
+                    k.pos,
+                ]
+            )
+            self.log_message(codec.signals(v.index, v.session.telemetry.position.stamp_ms, values))  # type: ignore[union-attr]
+
+    def _maybe_timesync(self, v: FlightVehicle, stamp_ms: int) -> None:
+        due = self._next_timesync.get(v.index, -math.inf)
+        if stamp_ms >= due:
+            v.session.timesync(stamp_ms)
+            self._next_timesync[v.index] = stamp_ms + 1000.0 / self.s.flight.timesync_hz
+
+    # ------------------------------------------------------------------ failsafes
+    def _watch(self) -> None:
+        now = self._mission_now()
+        if now is None:
+            return
+        f = self.s.flight
+        for v in self.vehicles:
+            self._watch_link(v, now, f.telemetry_timeout_s)
+            self._watch_mode(v)
+        self._watch_leader(now)
+        self._watch_separation()
+
+    def _watch_link(self, v: FlightVehicle, now: float, timeout: float) -> None:
+        if v.kin is None or not math.isfinite(v.kin.t) or v.state == LANDED:
+            return
+        age = now - v.kin.t
+        if v.state != LOST and age > timeout:
+            v.state, v.lost_at_s = LOST, now
+            self._event(v, f"lost: no telemetry for {age:.2f} s: no more setpoints")
+        elif v.state == LOST and age < timeout:
+            gone = now - (v.lost_at_s or now)
+            if v.session.in_offboard and self.leader_lost_at is None and not self.mission_end_reason:
+                self._resume(v, f"link back after {gone:.1f} s, still in {v.session.mode_name}: resumed")
+            else:
+                v.state = RELEASED
+                self._event(v, f"link back after {gone:.1f} s, in {v.session.mode_name}: released")
+
+    def _resume(self, v: FlightVehicle, why: str) -> None:
+        assert v.loop is not None
+        v.loop.reset()  # (re)entering offboard: integrators start again from zero
+        v.state = FLYING
+        self._event(v, f"{why} (integrators reset)")
+
+    def _watch_mode(self, v: FlightVehicle) -> None:
+        s = v.session
+        if v.state == FLYING and s.in_offboard:
+            v.offboard_seen = True  # the heartbeat has caught up with the accepted mode switch
+        if v.state == FLYING and v.offboard_seen and not s.in_offboard:
+            v.state = RELEASED
+            self._event(v, f"left offboard (now {s.mode_name}): released, not fought")
+
+    def _watch_leader(self, now: float) -> None:
+        if self.leader.state == FLYING or self.leader_lost_at is not None:
+            if self.leader_lost_at is not None:
+                self._leader_lost_followup(now)
+            return
+        self.leader_lost_at = now
+        action = self.s.flight.leader_lost
+        for v in self.vehicles[1:]:
+            if v.state == FLYING:
+                self._hold(v) if action != "land" else self._land(v)
+        self._event(
+            self.leader, f"leader {self.leader.state}: followers {'land' if action == 'land' else 'hold'}"
+        )
+
+    def _leader_lost_followup(self, now: float) -> None:
+        assert self.leader_lost_at is not None
+        if (
+            self.s.flight.leader_lost == "hold_then_land"
+            and now - self.leader_lost_at >= self.s.flight.hold_s
+        ):
+            for v in self.vehicles[1:]:
+                if v.state == HOLDING:
+                    self._land(v)
+            if not self.mission_end_reason:
+                self.mission_end_reason = (
+                    f"leader {self.leader.state}: followers held {self.s.flight.hold_s:g} s, landing"
+                )
+
+    def _watch_separation(self) -> None:
+        pos = [(v, v.kin.pos) for v in self.vehicles if v.kin is not None and v.state != LOST]
+        limit = self.s.limits.min_separation_m
+        for (a, pa), (b, pb) in itertools.combinations(pos, 2):
+            gap = float(np.linalg.norm(pa - pb))
+            if gap < limit:
+                for v in self.vehicles:
+                    if v.state == FLYING:
+                        self._hold(v)
+                self._event(
+                    a, f"{a.name} and {b.name} {gap:.2f} m apart (minimum {limit:g} m): formation holds"
+                )
+                self.mission_end_reason = "separation"
+                return
+
+    def _fenced(self, v: FlightVehicle) -> bool:
+        lo, hi = self.s.limits.geofence_min_enu_m, self.s.limits.geofence_max_enu_m
+        if lo is None or hi is None or v.kin is None:
+            return False
+        if np.all(v.kin.pos >= lo) and np.all(v.kin.pos <= hi):
+            return False
+        self._hold(v)
+        where = ", ".join(f"{c:.1f}" for c in v.kin.pos)
+        self._event(v, f"outside the geofence at [{where}]: no setpoint sent, holding")
+        return True
+
+    def _hold(self, v: FlightVehicle) -> None:
+        v.state = HOLDING
+        if v.session.autopilot == PX4:
+            v.session.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 3)
+        else:
+            v.session.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 5)
+
+    def _land(self, v: FlightVehicle) -> None:
+        v.state = LANDING
+        v.session.land()
+
+    def _event(self, v: FlightVehicle | None, what: str) -> None:
+        now = self._mission_now()
+        t = now if now is not None else math.nan
+        name = v.name if v is not None else "fleet"
+        self.events.append(Event(t, name, what))
+        self.status.note(f"t = {t:6.2f} s  {name}: {what}")
+        self.log_text(f"ql {name}: {what}"[:50], mav.MAV_SEVERITY_WARNING)
+
+    # ------------------------------------------------------------------ the end
+    def _land_all(self) -> None:
+        self.phase = ENDING
+        armed = [v for v in self.vehicles if v.session.armed and v.state != LOST]
+        for v in armed:
+            if v.state != LANDING:
+                self._land(v)
+        if not armed:
+            return
+        self.log(f"quadlink fly: landing {len(armed)} vehicle(s), waiting for them to disarm")
+        try:
+            self.wait_for(
+                "landing",
+                lambda: all(not v.session.armed for v in armed),
+                self.s.flight.disarm_timeout_s,
+                poll_s=0.01,
+            )
+        except FlightError:
+            still = [v.name for v in armed if v.session.armed]
+            self._event(None, f"still armed after {self.s.flight.disarm_timeout_s:g} s: {', '.join(still)}")
+        for v in armed:
+            if not v.session.armed:
+                v.state = LANDED
+
+    def _result(self, completed: bool, interrupted: bool) -> FlightResult:
+        names = [v.name for v in self.vehicles]
+        roles = [v.role for v in self.vehicles]
+        delays = {
+            v.name: (None if v.session.lag_s is None else 1000.0 * v.session.lag_s) for v in self.vehicles
+        }
+        extra = {
+            "flown": "mavlink",
+            "completed": completed,
+            "interrupted": interrupted,
+            "events": [{"t_s": e.t_mission_s, "vehicle": e.vehicle, "what": e.what} for e in self.events],
+            "loop_delay_ms": delays,
+            "prediction": self.s.flight.prediction,
+            "vehicles_lost": sorted({e.vehicle for e in self.events if e.what.startswith("lost")}),
+        }
+        doc = metrics_document(self.s, names, roles, self.tracks, extra)
+        diverged = any(
+            max(v.get("max_abs_m", [0.0])) > self.s.metrics.diverge_error_m for v in doc["vehicles"].values()
+        )
+        doc["diverged"] = diverged
+        ok = completed and not interrupted and not diverged and not self.events
+        return FlightResult(doc, self.events, completed, interrupted, ok, str(self.tlog.path), delays)

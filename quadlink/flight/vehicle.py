@@ -1,0 +1,81 @@
+"""One vehicle as the flight loop sees it: its session, where its origin is in the world,
+its thrust profile, its outer loop, and what has happened to it."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..config import VehicleConfig
+from ..mavlink.codec import ThrustProfile
+from ..mavlink.session import Session
+from .control import Command, Kinematics, OuterLoop
+
+Array = NDArray[np.float64]
+
+# What a vehicle is doing, from the flight's side.
+WAITING = "waiting"  # connected, not yet flying our setpoints
+FLYING = "flying"  # in offboard, following our setpoints
+LOST = "lost"  # telemetry older than its timeout: no setpoints
+RELEASED = "released"  # left offboard (pilot, autopilot failsafe): never fought
+HOLDING = "holding"  # told to hold by a formation failsafe
+LANDING = "landing"
+LANDED = "landed"
+
+
+@dataclass
+class Event:
+    t_mission_s: float
+    vehicle: str
+    what: str
+
+
+@dataclass
+class FlightVehicle:
+    index: int
+    cfg: VehicleConfig
+    session: Session
+    profile: ThrustProfile | None = None
+    origin_enu: Array | None = None  # world position of its local origin
+    loop: OuterLoop | None = None
+    state: str = WAITING
+    clock_offset_ms: float = 0.0  # its clock minus the leader's
+    offset_samples: list[float] = field(default_factory=list)
+    kin: Kinematics | None = None  # newest reported state (mission time)
+    kin_stamp_ms: int = -1  # the vehicle-clock stamp of kin
+    stream_first_ms: int = -1  # the unbroken stream of answers before offboard: first stamp
+    stream_last_ms: int = -1
+    offboard_seen: bool = False  # a heartbeat has shown offboard since we switched it
+    last_command: Command | None = None
+    last_stamp_ms: int = -1
+    last_thrust_norm: float = 0.0
+    clamps: int = 0
+    ticks: int = 0
+    lost_at_s: float | None = None
+    pending_since: float | None = None  # wall time a tick began waiting for the leader
+
+    @property
+    def name(self) -> str:
+        return self.cfg.name
+
+    @property
+    def role(self) -> str:
+        return self.cfg.role
+
+    def fleet_time_s(self, stamp_ms: float) -> float:
+        return (stamp_ms - self.clock_offset_ms) * 1e-3
+
+    def world_position(self) -> Array | None:
+        p = self.session.telemetry.position
+        if p is None or self.origin_enu is None:
+            return None
+        return self.origin_enu + p.pos_local_enu
+
+    def tilt_rad(self) -> float:
+        a = self.session.telemetry.attitude
+        if a is None:
+            return math.nan
+        return math.acos(max(-1.0, min(1.0, math.cos(a.euler_enu_flu[0]) * math.cos(a.euler_enu_flu[1]))))

@@ -1,0 +1,164 @@
+"""The parts of a config that only ``quadlink fly`` reads: links, world frame, flight phases,
+timeouts, failsafes, the embedded simulator and logging (the rest is ``quadlink.config``).
+
+Keys, every one optional::
+
+    flight:   {start: ground | takeoff, takeoff_altitude_m: 2.5, prediction: true,
+               telemetry_hz: 50, timesync_hz: 5}
+    world:    {frame: gps | offsets, origin: {lat_deg, lon_deg, alt_m}}  # default: the leader's home
+    timeouts: {connect_s: 15, telemetry_s: 0.5, preflight_s: 30, disarm_s: 120}
+    failsafe: {leader_lost: hold_then_land | hold | land, hold_s: 5, battery_min_pct: 20}
+    sim:      embedded | none | {mode: embedded, personality: px4 | ardupilot, lockstep: true,
+               speedup: 10, faults: "loss=0.1,delay=0.02", seed: 1, companion: rise,
+               lockstep_timeout_s: 1.0}
+    logging:  {dir: runs, signals: true, status_hz: 4}
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ._confignode import Node
+
+MAX_STREAM_HZ = 250.0  # the fastest telemetry PX4, ArduPilot and sitl_mock stream on request
+
+
+_PREFIXES = ("udpin:", "udpout:", "udp:", "tcp:", "tcpin:", "serial:")
+
+
+def url_problem(url: str) -> str | None:
+    """What is wrong with a link URL, or None (used by the config checker)."""
+    if url.startswith("/dev/") or url.startswith("COM"):
+        return None
+    if not url.startswith(_PREFIXES):
+        return "expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device"
+    rest = url.split(":", 1)[1]
+    host, _, port = rest.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        return "expected HOST:PORT after the scheme, with a port 1-65535"
+    return None
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """``sim: embedded``: quadlink fly starts a sitl_mock fleet for the config's vehicles."""
+
+    personality: str = "px4"
+    lockstep: bool = True
+    speedup: float = 10.0  # pace while nobody answers in lockstep (preflight, landing)
+    faults: str = ""  # sitl_mock's --faults syntax
+    seed: int = 1
+    companion: str = "rise"
+    lockstep_timeout_s: float = 1.0
+    noise_position_m: float = 0.0
+    noise_attitude_rad: float = 0.0
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    start: str = "ground"  # ground (the paper's take-off) | takeoff (autopilot take-off first)
+    takeoff_altitude_m: float = 2.5
+    prediction: bool = True
+    telemetry_hz: float | None = None  # None: the outer-loop rate
+    timesync_hz: float = 5.0
+    world_frame: str = "gps"  # gps | offsets
+    gps_origin: tuple[float, float, float] | None = None  # lat deg, lon deg, alt m AMSL
+    connect_timeout_s: float = 15.0
+    telemetry_timeout_s: float = 0.5
+    preflight_timeout_s: float = 30.0
+    disarm_timeout_s: float = 120.0
+    leader_lost: str = "hold_then_land"
+    hold_s: float = 5.0
+    battery_min_pct: float = 20.0
+    sim: SimConfig | None = None
+    log_dir: str = "runs"
+    signals: bool = True
+    status_hz: float = 4.0
+
+
+def read_flight(root: Node) -> FlightConfig:
+    """Read the fly-only sections of a config (see the module's docstring)."""
+    f = root.child("flight")
+    start = f.choice("start", "ground", ("ground", "takeoff"))
+    takeoff_alt = f.number("takeoff_altitude_m", 2.5, positive=True)
+    prediction = f.boolean("prediction", True)
+    telemetry_hz = f.number("telemetry_hz", None, optional=True, positive=True)
+    if telemetry_hz == telemetry_hz and telemetry_hz > MAX_STREAM_HZ:
+        f.fail(f.key("telemetry_hz"), f"expected at most {MAX_STREAM_HZ:g} Hz, got {telemetry_hz:g}")
+    timesync_hz = f.number("timesync_hz", 5.0, positive=True)
+    f.finish()
+    w = root.child("world")
+    frame = w.choice("frame", "gps", ("gps", "offsets"))
+    origin = None
+    if w.has("origin"):
+        o = w.child("origin")
+        lat = o.number("lat_deg")
+        lon = o.number("lon_deg")
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            o.fail(o.path, f"expected latitude in [-90, 90] and longitude in [-180, 180], got {lat}, {lon}")
+        origin = (lat, lon, o.number("alt_m", 0.0))
+        o.finish()
+    w.finish()
+    t = root.child("timeouts")
+    timeouts = (
+        t.number("connect_s", 15.0, positive=True),
+        t.number("telemetry_s", 0.5, positive=True),
+        t.number("preflight_s", 30.0, positive=True),
+        t.number("disarm_s", 120.0, positive=True),
+    )
+    t.finish()
+    fs = root.child("failsafe")
+    leader_lost = fs.choice("leader_lost", "hold_then_land", ("hold_then_land", "hold", "land"))
+    hold_s = fs.number("hold_s", 5.0, minimum=0.0)
+    battery = fs.number("battery_min_pct", 20.0, minimum=0.0)
+    fs.finish()
+    lg = root.child("logging")
+    log_dir = lg.string("dir", "runs")
+    signals = lg.boolean("signals", True)
+    status_hz = lg.number("status_hz", 4.0, minimum=0.0)
+    lg.finish()
+    return FlightConfig(
+        start=start,
+        takeoff_altitude_m=takeoff_alt,
+        prediction=prediction,
+        telemetry_hz=None if telemetry_hz != telemetry_hz else telemetry_hz,
+        timesync_hz=timesync_hz,
+        world_frame=frame,
+        gps_origin=origin,
+        connect_timeout_s=timeouts[0],
+        telemetry_timeout_s=timeouts[1],
+        preflight_timeout_s=timeouts[2],
+        disarm_timeout_s=timeouts[3],
+        leader_lost=leader_lost,
+        hold_s=hold_s,
+        battery_min_pct=battery,
+        sim=_sim(root),
+        log_dir=log_dir,
+        signals=signals,
+        status_hz=status_hz,
+    )
+
+
+def _sim(root: Node) -> SimConfig | None:
+    value = root.raw("sim", "none")
+    if isinstance(value, str):
+        if value not in ("embedded", "none"):
+            root.fail("sim", f"expected embedded, none or a mapping with mode: embedded, got {value!r}")
+        return SimConfig() if value == "embedded" else None
+    s = root.child("sim")
+    mode = s.choice("mode", "embedded", ("embedded", "none"))
+    cfg = SimConfig(
+        personality=s.choice("personality", "px4", ("px4", "ardupilot")),
+        lockstep=s.boolean("lockstep", True),
+        speedup=s.number("speedup", 10.0, positive=True),
+        faults=s.raw("faults", "") or "",
+        seed=s.integer("seed", 1),
+        companion=s.choice("companion", "rise", ("rise", "stock")),
+        lockstep_timeout_s=s.number("lockstep_timeout_s", 1.0, positive=True),
+        noise_position_m=s.number("noise_position_m", 0.0, minimum=0.0),
+        noise_attitude_rad=s.number("noise_attitude_rad", 0.0, minimum=0.0),
+    )
+    if not isinstance(cfg.faults, str):
+        s.fail(s.key("faults"), f"expected a fault spec such as 'loss=0.1,delay=0.02', got {cfg.faults!r}")
+    s.finish()
+    return cfg if mode == "embedded" else None

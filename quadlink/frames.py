@@ -1,0 +1,154 @@
+"""Frame conversions: the only place in quadlink where a frame changes (DESIGN.md s4).
+
+Inside quadlink: world ENU (x east, y north, z up), body FLU, Euler ZYX angles as the paper
+writes them (yaw 0 faces east, counter-clockwise positive). MAVLink: world NED, body FRD,
+yaw 0 faces north, clockwise positive. Quaternions are (w, x, y, z) arrays, Hamilton
+convention, rotating the first frame of their name into the second (``q_ned_frd``: LOCAL_NED
+-> BODY_FRD, as ``SET_ATTITUDE_TARGET.q`` is defined).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+EARTH_RADIUS_M = 6378137.0  # WGS-84 equatorial radius
+
+
+def wrap_pi(a: float) -> float:
+    """An angle in [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def ned_to_enu(v_ned: Array) -> Array:
+    """A world vector (..., 3) from NED to ENU: swap x and y, flip z."""
+    v = np.asarray(v_ned, dtype=np.float64)
+    return v[..., [1, 0, 2]] * np.array([1.0, 1.0, -1.0])
+
+
+def enu_to_ned(v_enu: Array) -> Array:
+    """A world vector (..., 3) from ENU to NED (the swap is its own inverse)."""
+    return ned_to_enu(v_enu)
+
+
+def frd_to_flu(v_frd: Array) -> Array:
+    """A body vector (..., 3) from FRD to FLU: flip y and z (its own inverse)."""
+    v = np.asarray(v_frd, dtype=np.float64)
+    return v * np.array([1.0, -1.0, -1.0])
+
+
+flu_to_frd = frd_to_flu
+
+
+def euler_ned_frd_to_enu_flu(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
+    """ZYX angles of one attitude, NED/FRD -> ENU/FLU: (roll, -pitch, pi/2 - yaw).
+
+    R_enu_flu = T R_ned_frd B with T (NED->ENU) and B (FLU->FRD) both reflections-by-swap;
+    conjugating by them negates the pitch and yaw rotations and turns yaw by a quarter.
+    ``tests/test_frames.py`` checks this against the rotation matrices.
+    """
+    return roll, -pitch, wrap_pi(math.pi / 2.0 - yaw)
+
+
+def euler_enu_flu_to_ned_frd(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
+    return roll, -pitch, wrap_pi(math.pi / 2.0 - yaw)  # the map is its own inverse
+
+
+def quat_of_euler(roll: float, pitch: float, yaw: float) -> Array:
+    """(w, x, y, z) of R = Rz(yaw) Ry(pitch) Rx(roll), with w >= 0."""
+    cr, sr = math.cos(roll / 2.0), math.sin(roll / 2.0)
+    cp, sp = math.cos(pitch / 2.0), math.sin(pitch / 2.0)
+    cy, sy = math.cos(yaw / 2.0), math.sin(yaw / 2.0)
+    q = np.array(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ]
+    )
+    return q if q[0] >= 0.0 else -q
+
+
+def euler_of_quat(q: Array) -> tuple[float, float, float]:
+    """ZYX (roll, pitch, yaw) of a quaternion (w, x, y, z); normalizes it first."""
+    w, x, y, z = (float(c) for c in np.asarray(q, dtype=np.float64) / np.linalg.norm(q))
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def rot_of_euler(roll: float, pitch: float, yaw: float) -> Array:
+    """R = Rz(yaw) Ry(pitch) Rx(roll): body -> world (paper Eq. 4)."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return np.array(
+        [
+            [cp * cy, sr * sp * cy - cr * sy, cr * sp * cy + sr * sy],
+            [cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy],
+            [-sp, sr * cp, cr * cp],
+        ]
+    )
+
+
+def q_ned_frd_of_euler_enu_flu(roll: float, pitch: float, yaw: float) -> Array:
+    """The SET_ATTITUDE_TARGET quaternion (LOCAL_NED -> BODY_FRD) of an ENU/FLU attitude."""
+    return quat_of_euler(*euler_enu_flu_to_ned_frd(roll, pitch, yaw))
+
+
+def euler_enu_flu_of_q_ned_frd(q_ned_frd: Array) -> tuple[float, float, float]:
+    """ENU/FLU ZYX angles of an ATTITUDE_QUATERNION / SET_ATTITUDE_TARGET quaternion."""
+    return euler_ned_frd_to_enu_flu(*euler_of_quat(q_ned_frd))
+
+
+def body_rates_frd_to_euler_rates_enu_flu(roll: float, pitch: float, rates_frd: Array) -> Array:
+    """Euler-angle rates (d roll, d pitch, d yaw) [rad/s] in ENU/FLU angles, from FRD body
+    rates and the ENU/FLU roll and pitch: eta_dot = W(eta)^-1 omega_flu."""
+    p, q, r = (float(c) for c in frd_to_flu(np.asarray(rates_frd, dtype=np.float64)))
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp = math.cos(pitch)
+    tp = math.tan(pitch)
+    if abs(cp) < 1e-6:
+        cp = math.copysign(1e-6, cp)
+    return np.array([p + sr * tp * q + cr * tp * r, cr * q - sr * r, (sr * q + cr * r) / cp])
+
+
+def geodetic_to_enu(
+    lat_deg: float, lon_deg: float, alt_m: float, origin: tuple[float, float, float]
+) -> Array:
+    """ENU position [m] of a WGS-84 point relative to origin (lat_deg, lon_deg, alt_m).
+
+    Local tangent plane on a sphere of the equatorial radius: exact to millimetres over the
+    few hundred metres a formation spans, which is all it is used for.
+    """
+    lat0, lon0, alt0 = origin
+    d_lat = math.radians(lat_deg - lat0)
+    d_lon = wrap_pi(math.radians(lon_deg - lon0))
+    north = d_lat * EARTH_RADIUS_M
+    east = d_lon * EARTH_RADIUS_M * math.cos(math.radians((lat_deg + lat0) / 2.0))
+    return np.array([east, north, alt_m - alt0])
+
+
+__all__ = [
+    "EARTH_RADIUS_M",
+    "body_rates_frd_to_euler_rates_enu_flu",
+    "enu_to_ned",
+    "euler_enu_flu_of_q_ned_frd",
+    "euler_enu_flu_to_ned_frd",
+    "euler_ned_frd_to_enu_flu",
+    "euler_of_quat",
+    "flu_to_frd",
+    "frd_to_flu",
+    "geodetic_to_enu",
+    "ned_to_enu",
+    "q_ned_frd_of_euler_enu_flu",
+    "quat_of_euler",
+    "rot_of_euler",
+    "wrap_pi",
+]

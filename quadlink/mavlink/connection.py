@@ -1,0 +1,124 @@
+"""One MAVLink link from a pymavlink URL, every packet in and out recorded in the flight log.
+
+URLs as pymavlink and the PX4/ArduPilot tools write them: ``udpin:HOST:PORT`` (listen),
+``udpout:HOST:PORT`` (send first), ``tcp:HOST:PORT``, or a serial device ``/dev/ttyUSB0[,BAUD]``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Callable
+from typing import Any
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from ..errors import QuadlinkError
+from ..flightconfig import url_problem as check_url
+from ..flightlog import TlogWriter
+
+SOURCE_SYSTEM = 255  # a ground station's system id, as QGroundControl and MAVSDK use
+SOURCE_COMPONENT = 191  # MAV_COMP_ID_ONBOARD_COMPUTER: an offboard controller
+
+
+class Link:
+    """A pymavlink connection, drained without blocking, recorded in a ``TlogWriter``."""
+
+    def __init__(
+        self,
+        url: str,
+        tlog: TlogWriter | None = None,
+        *,
+        connect_timeout_s: float = 5.0,
+        signing_key: bytes | None = None,
+    ) -> None:
+        self.url = url
+        self.tlog = tlog
+        self.conn = _open(url, connect_timeout_s)
+        self.conn.mav.robust_parsing = True
+        self.conn.mav.set_send_callback(self._sent)
+        if signing_key is not None:
+            self.conn.setup_signing(signing_key, sign_outgoing=True)
+        self.received = 0
+        self.sent = 0
+        self.bad = 0
+        self.send_errors = 0
+
+    @property
+    def mav(self) -> Any:
+        """The encoder: ``link.mav.command_long_send(...)`` sends (and logs) a message."""
+        return self.conn.mav
+
+    def fileno(self) -> int:
+        return int(self.conn.fd)
+
+    def _sent(self, msg: Any) -> None:
+        self.sent += 1
+        if self.tlog is not None:
+            self.tlog.write(msg.get_msgbuf())
+
+    def recv(self, limit: int = 10_000) -> list[Any]:
+        """Every message that has arrived, oldest first, without blocking."""
+        out = []
+        for _ in range(limit):
+            try:
+                m = self.conn.recv_msg()
+            except (OSError, ConnectionError):
+                break  # a UDP peer that went away (ICMP refused) or a closed TCP link
+            if m is None:
+                break
+            if m.get_type() == "BAD_DATA":
+                self.bad += 1
+                continue
+            self.received += 1
+            if self.tlog is not None:
+                self.tlog.write(m.get_msgbuf())
+            out.append(m)
+        return out
+
+    def send(self, msg: Any) -> None:
+        try:
+            self.conn.mav.send(msg)
+        except OSError:
+            self.send_errors += 1  # udpout to a port nobody listens on yet: telemetry tells
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            self.conn.close()
+
+
+def _open(url: str, timeout_s: float) -> Any:
+    problem = check_url(url)
+    if problem is not None:
+        raise QuadlinkError(f"{url}: {problem}")
+    kw: dict[str, Any] = {
+        "source_system": SOURCE_SYSTEM,
+        "source_component": SOURCE_COMPONENT,
+        "autoreconnect": False,
+        "dialect": "ardupilotmega",  # MAVLink 2 (the package sets MAVLINK20): ArduPilot's superset of common
+    }
+    if url.startswith("tcp:"):
+        kw["retries"] = 0  # one attempt per call, retried here without pymavlink's prints
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return mavutil.mavlink_connection(url, **kw)
+        except OSError as exc:
+            if not url.startswith("tcp:") or time.monotonic() > deadline:
+                raise QuadlinkError(f"{url}: cannot open the link: {exc.strerror or exc}") from None
+            time.sleep(0.2)
+
+
+def result_name(result: int) -> str:
+    """MAV_RESULT as its name (``MAV_RESULT_DENIED``)."""
+    entry = mav.enums["MAV_RESULT"].get(int(result))
+    return entry.name if entry is not None else f"MAV_RESULT {result}"
+
+
+def command_name(command: int) -> str:
+    entry = mav.enums["MAV_CMD"].get(int(command))
+    return entry.name if entry is not None else f"command {command}"
+
+
+SendCallback = Callable[[Any], None]

@@ -1,0 +1,362 @@
+"""One vehicle's MAVLink session: who it is, what it reports, and the commands, parameters
+and streams quadlink asks of it, with the PX4 and ArduPilot differences kept here.
+
+A session never blocks: ``handle()`` takes each message as the flight loop drains the link,
+and requests (commands, parameter reads and writes) are ``Pending`` objects that resolve as
+their answers arrive or are retried, then time out.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+from .codec import Attitude, Geodetic, Position, attitude_of, global_of, home_of, position_of
+from .connection import Link, command_name, result_name
+
+PX4, ARDUPILOT = "px4", "ardupilot"
+AUTOPILOTS = {mav.MAV_AUTOPILOT_PX4: PX4, mav.MAV_AUTOPILOT_ARDUPILOTMEGA: ARDUPILOT}
+
+# PX4 custom_mode = main << 16 | sub << 24; ArduPilot Copter's are plain numbers.
+PX4_OFFBOARD_MAIN = 6
+PX4_AUTO_MAIN, PX4_LAND_SUB, PX4_TAKEOFF_SUB, PX4_LOITER_SUB = 4, 6, 2, 3
+AP_GUIDED, AP_LAND, AP_GUIDED_NOGPS = 4, 9, 20
+COMMAND_RETRY_S = 0.5  # as MAVSDK: a command unanswered for 0.5 s is sent again ...
+COMMAND_TRIES = 4  # ... up to 4 times in all
+
+
+@dataclass
+class Pending:
+    """A request on its way: resolved by an answer, or failed when its tries run out."""
+
+    what: str
+    message: Any
+    sent_wall: float
+    tries: int = 1
+    done: bool = False
+    ok: bool = False
+    result: int | None = None  # MAV_RESULT of a command
+    value: float | None = None  # a parameter's value
+    error: str = ""
+
+    def resolve(self, ok: bool, error: str = "") -> None:
+        self.done, self.ok, self.error = True, ok, error
+
+
+@dataclass
+class Heartbeat:
+    sysid: int
+    compid: int
+    autopilot: str  # px4 | ardupilot | other
+    vehicle_type: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+    wall: float
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+@dataclass
+class Telemetry:
+    """The newest of each stream, and when (wall clock) each arrived."""
+
+    position: Position | None = None
+    attitude: Attitude | None = None
+    position_wall: float = 0.0
+    attitude_wall: float = 0.0
+    global_position: Geodetic | None = None
+    home: Geodetic | None = None
+    battery_remaining: int | None = None  # %, -1 or None: not reported
+    battery_voltage_v: float | None = None
+    landed_state: int | None = None
+    arrivals: dict[str, deque[float]] = field(default_factory=dict)  # wall times per type
+    position_stamps: deque[int] = field(default_factory=lambda: deque(maxlen=64))
+
+    def position_rate_hz(self) -> float:
+        """LOCAL_POSITION_NED's rate in the vehicle's own time (any speed-up, lockstep)."""
+        s = self.position_stamps
+        if len(s) < 5 or s[-1] <= s[0]:
+            return 0.0
+        return (len(s) - 1) * 1000.0 / (s[-1] - s[0])
+
+    def rate_hz(self, kind: str) -> float:
+        times = self.arrivals.get(kind)
+        if times is None or len(times) < 3 or times[-1] <= times[0]:
+            return 0.0
+        return (len(times) - 1) / (times[-1] - times[0])
+
+
+class Session:
+    """The session with one vehicle on one link."""
+
+    def __init__(self, name: str, link: Link, autopilot: str = "auto", sysid: int | None = None) -> None:
+        self.name = name
+        self.link = link
+        self.expected_autopilot = autopilot
+        self.expected_sysid = sysid
+        self.heartbeat: Heartbeat | None = None
+        self.telemetry = Telemetry()
+        self.params: dict[str, float] = {}
+        self.statustext: deque[str] = deque(maxlen=20)
+        self._pending: list[Pending] = []
+        self.new_position = False  # a LOCAL_POSITION_NED with a newer stamp arrived
+        self.lag_samples: deque[float] = deque(maxlen=16)  # TIMESYNC loop lag [s]
+        self._timesync_sent: dict[int, float] = {}
+
+    # ------------------------------------------------------------------ who it is
+    @property
+    def sysid(self) -> int:
+        return self.heartbeat.sysid if self.heartbeat else (self.expected_sysid or 1)
+
+    @property
+    def autopilot(self) -> str:
+        return self.heartbeat.autopilot if self.heartbeat else self.expected_autopilot
+
+    @property
+    def armed(self) -> bool:
+        return self.heartbeat is not None and self.heartbeat.armed
+
+    @property
+    def in_offboard(self) -> bool:
+        """In the mode that follows our setpoints: OFFBOARD (PX4), GUIDED[_NOGPS] (ArduPilot)."""
+        hb = self.heartbeat
+        if hb is None or not hb.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return False
+        if hb.autopilot == PX4:
+            return (hb.custom_mode >> 16) & 0xFF == PX4_OFFBOARD_MAIN
+        return hb.custom_mode in (AP_GUIDED, AP_GUIDED_NOGPS)
+
+    @property
+    def mode_name(self) -> str:
+        hb = self.heartbeat
+        if hb is None:
+            return "-"
+        if hb.autopilot == PX4:
+            main, sub = (hb.custom_mode >> 16) & 0xFF, (hb.custom_mode >> 24) & 0xFF
+            names = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 6: "OFFBOARD", 7: "STABILIZED"}
+            auto = {2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
+            return f"AUTO.{auto.get(sub, sub)}" if main == PX4_AUTO_MAIN else names.get(main, str(main))
+        names = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND"}
+        return names.get(hb.custom_mode, "GUIDED_NOGPS" if hb.custom_mode == 20 else str(hb.custom_mode))
+
+    # ------------------------------------------------------------------ messages in
+    def handle(self, m: Any, wall: float | None = None) -> None:
+        """Take one message from the link (messages of other systems are ignored)."""
+        kind = m.get_type()
+        src = m.get_srcSystem()
+        wall = time.monotonic() if wall is None else wall
+        if kind == "HEARTBEAT":
+            self._heartbeat(m, wall)
+            return
+        if self.heartbeat is None or src != self.heartbeat.sysid:
+            return
+        times = self.telemetry.arrivals.setdefault(kind, deque(maxlen=32))
+        times.append(wall)
+        handler = _HANDLERS.get(kind)
+        if handler is not None:
+            handler(self, m, wall)
+
+    def _heartbeat(self, m: Any, wall: float) -> None:
+        if m.get_srcComponent() != mav.MAV_COMP_ID_AUTOPILOT1 or m.type in (
+            mav.MAV_TYPE_GCS,
+            mav.MAV_TYPE_ONBOARD_CONTROLLER,
+        ):
+            return  # a ground station, a camera, a companion computer: not the vehicle
+        if self.expected_sysid is not None and m.get_srcSystem() != self.expected_sysid:
+            return
+        if self.heartbeat is not None and m.get_srcSystem() != self.heartbeat.sysid:
+            return  # the first autopilot that spoke is the one this session flies
+        self.heartbeat = Heartbeat(
+            m.get_srcSystem(),
+            m.get_srcComponent(),
+            AUTOPILOTS.get(m.autopilot, f"autopilot {m.autopilot}"),
+            m.type,
+            m.base_mode,
+            m.custom_mode,
+            m.system_status,
+            wall,
+        )
+
+    def _position(self, m: Any, wall: float) -> None:
+        p = position_of(m)
+        old = self.telemetry.position
+        if old is None or p.stamp_ms > old.stamp_ms:
+            self.telemetry.position = p
+            self.telemetry.position_wall = wall
+            self.telemetry.position_stamps.append(p.stamp_ms)
+            self.new_position = True
+
+    def _attitude(self, m: Any, wall: float) -> None:
+        a = attitude_of(m)
+        old = self.telemetry.attitude
+        if a is not None and (old is None or a.stamp_ms >= old.stamp_ms):
+            self.telemetry.attitude = a
+            self.telemetry.attitude_wall = wall
+
+    def _global(self, m: Any, wall: float) -> None:
+        if m.lat != 0 or m.lon != 0:
+            self.telemetry.global_position = global_of(m)
+
+    def _home(self, m: Any, wall: float) -> None:
+        self.telemetry.home = home_of(m)
+
+    def _sys_status(self, m: Any, wall: float) -> None:
+        self.telemetry.battery_remaining = int(m.battery_remaining)
+        self.telemetry.battery_voltage_v = m.voltage_battery / 1000.0 if m.voltage_battery != 0xFFFF else None
+
+    def _ext_state(self, m: Any, wall: float) -> None:
+        self.telemetry.landed_state = int(m.landed_state)
+
+    def _statustext(self, m: Any, wall: float) -> None:
+        text = m.text if isinstance(m.text, str) else bytes(m.text).decode(errors="replace")
+        self.statustext.append(text.rstrip("\x00"))
+
+    def _ack(self, m: Any, wall: float) -> None:
+        for p in self._pending:
+            if not p.done and p.what == f"command {m.command}":
+                if m.result == mav.MAV_RESULT_IN_PROGRESS:
+                    p.sent_wall = wall  # alive: wait on
+                    continue
+                p.result = int(m.result)
+                ok = m.result == mav.MAV_RESULT_ACCEPTED
+                p.resolve(ok, "" if ok else f"{command_name(m.command)}: {result_name(m.result)}")
+
+    def _param_value(self, m: Any, wall: float) -> None:
+        name = m.param_id if isinstance(m.param_id, str) else bytes(m.param_id).decode(errors="replace")
+        name = name.rstrip("\x00")
+        value = float(m.param_value)
+        if self.autopilot == PX4 and m.param_type in _INT_TYPES:
+            value = float(struct.unpack("<i", struct.pack("<f", value))[0])  # PX4: int bytes in the float
+        self.params[name] = value
+        for p in self._pending:
+            if not p.done and p.what == f"param {name}":
+                p.value = value
+                p.resolve(True)
+
+    def _timesync(self, m: Any, wall: float) -> None:
+        # Our TIMESYNC carries the newest telemetry stamp we hold (in the vehicle's own
+        # clock) as ts1; the reply's tc1 is the vehicle's clock when the request arrived. The
+        # difference is how far the vehicle's time runs ahead of the state we act on: the
+        # telemetry's way up plus the setpoint's way down, in vehicle time, at any speed-up.
+        if m.tc1 == 0 or m.ts1 not in self._timesync_sent:
+            return
+        self._timesync_sent.pop(m.ts1)
+        lag = (m.tc1 - m.ts1) * 1e-9
+        if -0.5 < lag < 5.0:
+            self.lag_samples.append(max(0.0, lag))
+
+    # ------------------------------------------------------------------ requests
+    def poll(self, wall: float | None = None) -> None:
+        """Retry requests that got no answer; fail those out of tries."""
+        wall = time.monotonic() if wall is None else wall
+        for p in self._pending:
+            if p.done or wall - p.sent_wall < COMMAND_RETRY_S:
+                continue
+            if p.tries >= COMMAND_TRIES:
+                p.resolve(False, f"{p.what}: no answer after {p.tries} tries")
+                continue
+            p.tries += 1
+            p.sent_wall = wall
+            if p.what.startswith("command "):
+                p.message.confirmation = min(255, p.tries - 1)
+            self.link.send(p.message)
+        self._pending = [p for p in self._pending if not p.done]
+
+    def _request(self, what: str, message: Any) -> Pending:
+        p = Pending(what, message, time.monotonic())
+        self._pending = [q for q in self._pending if q.what != what]  # a newer request replaces
+        self._pending.append(p)
+        self.link.send(message)
+        return p
+
+    def command(self, command: int, *params: float) -> Pending:
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        msg = mav.MAVLink_command_long_message(self.sysid, 1, command, 0, *p[:7])
+        return self._request(f"command {command}", msg)
+
+    def arm(self, on: bool = True, force: bool = False) -> Pending:
+        return self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if on else 0.0, 21196.0 if force else 0.0)
+
+    def set_offboard(self) -> Pending:
+        if self.autopilot == PX4:
+            return self._set_mode(PX4_OFFBOARD_MAIN, 0)
+        return self._set_mode(AP_GUIDED, 0)
+
+    def land(self) -> Pending:
+        return self.command(mav.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+
+    def takeoff(self, relative_alt_m: float) -> Pending:
+        """PX4 takes an AMSL altitude (from home), ArduPilot one above home."""
+        alt = relative_alt_m
+        home = self.telemetry.home
+        if self.autopilot == PX4 and home is not None:
+            alt = home.alt_m + relative_alt_m
+        return self.command(mav.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, alt)
+
+    def _set_mode(self, main: int, sub: int) -> Pending:
+        return self.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
+
+    def set_message_interval(self, msg_id: int, hz: float) -> Pending:
+        return self.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+
+    def request_message(self, msg_id: int) -> Pending:
+        return self.command(mav.MAV_CMD_REQUEST_MESSAGE, msg_id)
+
+    def read_param(self, name: str) -> Pending:
+        msg = mav.MAVLink_param_request_read_message(self.sysid, 1, name.encode(), -1)
+        return self._request(f"param {name}", msg)
+
+    def write_param(self, name: str, value: float, integer: bool) -> Pending:
+        kind = mav.MAV_PARAM_TYPE_INT32 if integer else mav.MAV_PARAM_TYPE_REAL32
+        wire = value
+        if integer and self.autopilot == PX4:
+            wire = struct.unpack("<f", struct.pack("<i", round(value)))[0]
+        msg = mav.MAVLink_param_set_message(self.sysid, 1, name.encode(), wire, kind)
+        return self._request(f"param {name}", msg)
+
+    def timesync(self, newest_stamp_ms: int) -> None:
+        ts1 = int(newest_stamp_ms) * 1_000_000 + len(self._timesync_sent) % 1000
+        if len(self._timesync_sent) > 32:
+            self._timesync_sent.clear()
+        self._timesync_sent[ts1] = time.monotonic()
+        self.link.send(mav.MAVLink_timesync_message(0, ts1))
+
+    @property
+    def lag_s(self) -> float | None:
+        """The median TIMESYNC loop lag [s], or None before the first reply."""
+        if not self.lag_samples:
+            return None
+        return float(sorted(self.lag_samples)[len(self.lag_samples) // 2])
+
+
+_INT_TYPES = {
+    mav.MAV_PARAM_TYPE_INT8,
+    mav.MAV_PARAM_TYPE_INT16,
+    mav.MAV_PARAM_TYPE_INT32,
+    mav.MAV_PARAM_TYPE_UINT8,
+    mav.MAV_PARAM_TYPE_UINT16,
+    mav.MAV_PARAM_TYPE_UINT32,
+}
+
+_HANDLERS = {
+    "LOCAL_POSITION_NED": Session._position,
+    "ATTITUDE_QUATERNION": Session._attitude,
+    "ATTITUDE": Session._attitude,
+    "GLOBAL_POSITION_INT": Session._global,
+    "HOME_POSITION": Session._home,
+    "SYS_STATUS": Session._sys_status,
+    "EXTENDED_SYS_STATE": Session._ext_state,
+    "STATUSTEXT": Session._statustext,
+    "COMMAND_ACK": Session._ack,
+    "PARAM_VALUE": Session._param_value,
+    "TIMESYNC": Session._timesync,
+}

@@ -76,7 +76,9 @@ def quat_of_euler(roll: float, pitch: float, yaw: float) -> Array:
 
 def euler_of_quat(q: Array) -> tuple[float, float, float]:
     """ZYX (roll, pitch, yaw) of a quaternion (w, x, y, z); normalizes it first."""
-    w, x, y, z = (float(c) for c in np.asarray(q, dtype=np.float64) / np.linalg.norm(q))
+    w, x, y, z = (float(c) for c in q)
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / norm, x / norm, y / norm, z / norm
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
     yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
@@ -110,7 +112,7 @@ def euler_enu_flu_of_q_ned_frd(q_ned_frd: Array) -> tuple[float, float, float]:
 def body_rates_frd_to_euler_rates_enu_flu(roll: float, pitch: float, rates_frd: Array) -> Array:
     """Euler-angle rates (d roll, d pitch, d yaw) [rad/s] in ENU/FLU angles, from FRD body
     rates and the ENU/FLU roll and pitch: eta_dot = W(eta)^-1 omega_flu."""
-    p, q, r = (float(c) for c in frd_to_flu(np.asarray(rates_frd, dtype=np.float64)))
+    p, q, r = float(rates_frd[0]), -float(rates_frd[1]), -float(rates_frd[2])  # FRD -> FLU
     cr, sr = math.cos(roll), math.sin(roll)
     cp = math.cos(pitch)
     tp = math.tan(pitch)

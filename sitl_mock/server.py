@@ -482,6 +482,7 @@ class Fleet:
             s.sp_thrust[i] = what["thrust"]  # type: ignore[assignment]
         if changed and mode != IDLE:
             s.yaw_target[i] = s.x[i, 8]
+            s.vel_int[i] = 0.0
             if mode == POSITION:
                 s.sp_eta[i] = (0.0, 0.0, s.x[i, 8])
             _restart_companion(s, i, self.companion)

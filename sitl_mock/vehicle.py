@@ -43,6 +43,7 @@ COMPANION_RISE = 0
 COMPANION_PD = 1
 
 CRASH_SPEED = 3.0  # m/s: touching down faster than this is a crash
+VEL_KI = 2.0  # 1/s^2: POSITION mode's velocity integral gain
 CRASH_TILT = 1.0  # rad: touching down tilted more than this is a crash
 
 
@@ -85,6 +86,7 @@ class FleetState(NamedTuple):
     crashed: Array  # (n,) 0/1
     u: Array  # (n,) thrust produced, N
     tau: Array  # (n, 3) torque produced, N m
+    vel_int: Array  # (n, 3) POSITION mode: integral of the velocity error [m/s s]
 
 
 def new_state(spawn_enu: Array, yaw: Array) -> FleetState:
@@ -113,6 +115,7 @@ def new_state(spawn_enu: Array, yaw: Array) -> FleetState:
         crashed=z(n),
         u=z(n),
         tau=z((n, 3)),
+        vel_int=z((n, 3)),
     )
 
 
@@ -127,7 +130,7 @@ def _restart_companion(s: FleetState, i: int, g: CompanionGains) -> None:
 
 
 @kernel
-def _position_setpoints(s: FleetState, pg: PositionGains, p: PlantParams) -> None:
+def _position_setpoints(s: FleetState, pg: PositionGains, p: PlantParams, h: float) -> None:
     n = s.x.shape[0]
     for i in range(n):
         if s.mode[i] != POSITION:
@@ -137,7 +140,11 @@ def _position_setpoints(s: FleetState, pg: PositionGains, p: PlantParams) -> Non
             e = s.pos_target[i, j] - s.x[i, j]
             v_cmd = min(max(pg.kp[j] * e / max(pg.kd[j], 1e-9), -pg.speed_max), pg.speed_max)
             v_cmd += s.vel_target[i, j]
-            v[0, j] = pg.kd[j] * (v_cmd - s.x[i, 3 + j])
+            # PI on velocity, as PX4's and ArduPilot's: a steady force (wind, the paper's
+            # step) must not keep a landing vehicle up. Held on the ground, bounded.
+            if s.landed[i] == 0.0:
+                s.vel_int[i, j] = min(max(s.vel_int[i, j] + (v_cmd - s.x[i, 3 + j]) * h, -2.0), 2.0)
+            v[0, j] = pg.kd[j] * (v_cmd - s.x[i, 3 + j]) + VEL_KI * s.vel_int[i, j]
         v[0, 2] += GRAVITY
         for j in range(3):
             v[0, j] *= p.mass[i]
@@ -197,7 +204,7 @@ def advance(
     n = s.x.shape[0]
     t = t0
     for _ in range(steps):
-        _position_setpoints(s, pg, p)
+        _position_setpoints(s, pg, p, h)
         _climb_rate_thrust(s, pg, p)
         for i in range(n):
             if s.landed[i] == 1.0 and s.mode[i] != TORQUE:

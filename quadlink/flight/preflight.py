@@ -75,7 +75,10 @@ def setup_streams(io: FlightIO, telemetry_hz: float, timeout_s: float) -> None:
                 raise FlightError(f"{where(v)}: {name} at {hz:g} Hz refused: {p.error}")
             if not p.ok:
                 io.log(f"  {v.name}: warning: {name} at {hz:g} Hz: {p.error}")
+    # ATTITUDE repeats ATTITUDE_QUATERNION as Euler angles: not needed on this link, and
+    # decoding it would cost a third of the loop's time. Refusal is harmless.
     for v in io.vehicles:
+        v.session.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE, -1)
         v.session.telemetry.position_stamps.clear()
 
     def enough() -> bool:

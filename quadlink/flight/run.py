@@ -12,6 +12,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -77,6 +78,8 @@ class Flight(FlightIO):
         self._period_ms = 1000.0 / s.rates.outer_hz
         self._offboard: list[tuple[FlightVehicle, Any]] = []
         self._taking_off = False
+        # Telemetry read -> setpoint sent, per tick [s] (the benchmarks' figure).
+        self.tick_latency_s: deque[float] = deque(maxlen=200_000)
 
     # ------------------------------------------------------------------ the whole flight
     def run(self, duration_s: float | None = None) -> FlightResult:
@@ -343,6 +346,7 @@ class Flight(FlightIO):
         if not self._fenced(v):
             thrust = v.profile.normalized(cmd.thrust_n)
             v.session.link.send(codec.attitude_target(v.session.sysid, stamp_ms, cmd.eta_d, thrust))
+            self.tick_latency_s.append(time.monotonic() - v.session.telemetry.position_wall)
             v.last_command, v.last_thrust_norm = cmd, thrust
             v.ticks += 1
             v.clamps += int(cmd.flags != 0)
@@ -549,6 +553,7 @@ class Flight(FlightIO):
             "loop_delay_ms": delays,
             "prediction": self.s.flight.prediction,
             "vehicles_lost": sorted({e.vehicle for e in self.events if e.what.startswith("lost")}),
+            "tick_latency_ms": _percentiles(self.tick_latency_s),
         }
         doc = metrics_document(self.s, names, roles, self.tracks, extra)
         diverged = any(
@@ -557,3 +562,15 @@ class Flight(FlightIO):
         doc["diverged"] = diverged
         ok = completed and not interrupted and not diverged and not self.events
         return FlightResult(doc, self.events, completed, interrupted, ok, str(self.tlog.path), delays)
+
+
+def _percentiles(samples: deque[float]) -> dict[str, float | int | None]:
+    if not samples:
+        return {"median": None, "p99": None, "max": None, "ticks": 0}
+    x = np.array(samples) * 1000.0
+    return {
+        "median": float(np.median(x)),
+        "p99": float(np.percentile(x, 99)),
+        "max": float(x.max()),
+        "ticks": int(x.size),
+    }

@@ -76,25 +76,28 @@ class Attitude:
 
 
 def position_of(m: Any) -> Position:
-    pos = frames.ned_to_enu(np.array([m.x, m.y, m.z], dtype=np.float64))
-    vel = frames.ned_to_enu(np.array([m.vx, m.vy, m.vz], dtype=np.float64))
+    # NED -> ENU by hand (frames.ned_to_enu on a 3-vector costs more than the rest of a tick).
+    pos = np.array([m.y, m.x, -m.z], dtype=np.float64)
+    vel = np.array([m.vy, m.vx, -m.vz], dtype=np.float64)
     return Position(int(m.time_boot_ms), pos, vel)
 
 
 def attitude_of(m: Any) -> Attitude | None:
     """ATTITUDE_QUATERNION or ATTITUDE; None if the message holds no attitude (NaN, zero q)."""
     if m.get_type() == "ATTITUDE_QUATERNION":
-        q = np.array([m.q1, m.q2, m.q3, m.q4], dtype=np.float64)
-        if not np.all(np.isfinite(q)) or np.linalg.norm(q) < 0.5:
+        q = (m.q1, m.q2, m.q3, m.q4)
+        norm = math.sqrt(sum(c * c for c in q))
+        if not norm > 0.5 or not math.isfinite(norm):
             return None
-        euler = np.array(frames.euler_enu_flu_of_q_ned_frd(q))
+        roll, pitch, yaw = frames.euler_of_quat(np.array(q))
     else:
-        euler = np.array(frames.euler_ned_frd_to_enu_flu(m.roll, m.pitch, m.yaw))
-    rates_frd = np.array([m.rollspeed, m.pitchspeed, m.yawspeed], dtype=np.float64)
-    if not np.all(np.isfinite(euler)) or not np.all(np.isfinite(rates_frd)):
+        roll, pitch, yaw = m.roll, m.pitch, m.yaw
+    roll, pitch, yaw = frames.euler_ned_frd_to_enu_flu(roll, pitch, yaw)
+    rates_frd = (m.rollspeed, m.pitchspeed, m.yawspeed)
+    if not all(math.isfinite(c) for c in (roll, pitch, yaw, *rates_frd)):
         return None
-    rates = frames.body_rates_frd_to_euler_rates_enu_flu(float(euler[0]), float(euler[1]), rates_frd)
-    return Attitude(int(m.time_boot_ms), euler, rates)
+    rates = frames.body_rates_frd_to_euler_rates_enu_flu(roll, pitch, np.array(rates_frd))
+    return Attitude(int(m.time_boot_ms), np.array([roll, pitch, yaw]), rates)
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,7 @@ scenario handed to it is written beside the flight log, so a run can be reproduc
 from __future__ import annotations
 
 import math
+import os
 import re
 import signal
 import subprocess
@@ -128,6 +129,8 @@ def start(s: Scenario, out: Path, progress: Any = None) -> EmbeddedFleet:
         f"{s.rates.outer_hz:g}",
         "--lockstep-timeout",
         f"{sim.lockstep_timeout_s:g}",
+        "--parent",
+        str(os.getpid()),
     ]
     if sim.lockstep:
         cmd.append("--lockstep")

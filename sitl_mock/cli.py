@@ -55,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds"
     )
+    ap.add_argument(
+        "--parent", type=int, default=None, metavar="PID", help="stop when process PID exits (embedded use)"
+    )
     return ap
 
 
@@ -121,6 +124,27 @@ def config_from_args(args: argparse.Namespace) -> Any:
     )
 
 
+def _stopper(stopping: list[int], parent: int | None) -> Any:
+    """should_stop for the fleet: a signal, or (checked once a second) the parent gone, so
+    that a fleet started by a ``quadlink fly`` that was killed -9 does not run on forever."""
+    import os
+    import time
+
+    next_check = [0.0]
+
+    def should_stop() -> bool:
+        if stopping:
+            return True
+        if parent is not None and time.monotonic() >= next_check[0]:
+            next_check[0] = time.monotonic() + 1.0
+            if os.getppid() != parent:
+                stopping.append(0)  # latched: every caller of should_stop must see it
+                return True
+        return False
+
+    return should_stop
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -152,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
         for line in fleet.endpoints():
             print(line, flush=True)
         print("sitl-mock: ready", flush=True)
-        fleet.run(lambda: bool(stopping), duration_s=args.duration)
+        fleet.run(_stopper(stopping, args.parent), duration_s=args.duration)
         print(f"sitl-mock: stopped at t = {fleet.t:.2f} s", flush=True)
     return 0
 

@@ -107,13 +107,17 @@ class FaultyPipe:
     _seq: int = 0
     dropped: int = 0
     corrupted: int = 0
+    # Where cut windows count from: 0 (boot), a scenario's start, or None (not started: no
+    # cuts yet). The fleet moves it with its disturbances' clock.
+    cut_origin: float | None = 0.0
 
     def push(self, t: float, data: bytes) -> None:
         f = self.faults
         if not f.active:
             self._put(t, data)
             return
-        if f.cut_at(t) or self.rng.random() < f.loss:
+        cut = self.cut_origin is not None and f.cut_at(t - self.cut_origin)
+        if cut or self.rng.random() < f.loss:
             self.dropped += 1
             return
         copies = 2 if self.rng.random() < f.dup else 1

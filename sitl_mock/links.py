@@ -69,6 +69,10 @@ class TcpServerLink:
     def fileno(self) -> int:
         return self.server.fileno()
 
+    def filenos(self) -> list[int]:
+        """Every socket to wait on: the listener (new clients) and each client's stream."""
+        return [self.server.fileno(), *(c.fileno() for c in self.clients)]
+
     def _accept(self) -> None:
         while True:
             try:

@@ -16,7 +16,8 @@ A small YAML file, every key optional::
       torque_nm: 0.6, torque_phase_s: 20, torque_axes: xyz
       pulse_m_s2: 10, pulse_centers_s: [10, 60], pulse_width_s: 0.1, pulse_axes: xy
       wind_enu_m_s: [0, 0, 0]
-      start: boot           # boot | offboard: times count from when the whole fleet is offboard
+      start: boot           # boot | offboard: times (and the faults' cut windows) count from
+                            # when the whole fleet is offboard
     airframe: {mass_kg: 0.65, rotors_reversible: false, ...}   # quadlink's airframe keys
 """
 

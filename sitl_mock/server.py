@@ -250,6 +250,9 @@ class Fleet:
         except OSError:
             self.close()  # release the ports already bound
             raise
+        if self.loads_t0 is None:  # cuts wait for the scenario's clock, as the loads do
+            for v in self.links:
+                v.up.cut_origin = v.down.cut_origin = None
         self.rng = np.random.default_rng([cfg.seed, 99])
         self.t = 0.0
         self.steps = 0
@@ -347,9 +350,15 @@ class Fleet:
             self._poll(0.002)
 
     def _poll(self, timeout: float) -> None:
-        links = [link for v in self.links for link in v.links]
-        readable, _, _ = select.select(links, [], [], max(0.0, timeout))
-        for link in readable:
+        # A TCP link is its listener plus one socket per client: wait on all of them.
+        by_fd: dict[int, UdpLink | TcpServerLink] = {}
+        for v in self.links:
+            for link in v.links:
+                fds = link.filenos() if isinstance(link, TcpServerLink) else [link.fileno()]
+                for fd in fds:
+                    by_fd[fd] = link
+        readable, _, _ = select.select(list(by_fd), [], [], max(0.0, timeout))
+        for link in {id(by_fd[fd]): by_fd[fd] for fd in readable}.values():
             self._receive_from(self._by_link[id(link)], link)
 
     def tick(self) -> None:
@@ -389,10 +398,13 @@ class Fleet:
                 # In lockstep, from the next control boundary: the first telemetry a client
                 # sees with the whole fleet offboard is then the loads' t = 0.
                 period = self.lockstep_every * self.tick_s
-                self.loads_t0 = (
-                    (math.floor(self.t / period + 1e-9) + 1) * period if self.cfg.lockstep else self.t
-                )
-                self.log(f"sitl-mock: disturbances start at t = {self.t:.3f} s (the whole fleet is offboard)")
+                t0 = (math.floor(self.t / period + 1e-9) + 1) * period if self.cfg.lockstep else self.t
+                self.loads_t0 = t0
+                for v in self.links:  # link cuts run on the same scenario clock
+                    v.up.cut_origin = v.down.cut_origin = t0
+                self.log(f"sitl-mock: scenario clock starts at t = {t0:.3f} s (the whole fleet is offboard)")
+                for ap in self.autopilots:  # for clients that line their metrics up with it
+                    ap.say(6, f"scenario t0 {round(t0 * 1000.0)} ms")
             else:
                 return self._no_loads, 0.0
         if self.t < self.loads_t0 - 1e-9:

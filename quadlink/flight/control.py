@@ -7,7 +7,9 @@ ENU/FLU [rad]; thrust [N] until the thrust profile normalizes it.
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,20 +36,77 @@ class Kinematics:
     yaw: float
     yaw_rate: float
     accel_cmd: Array  # (3,)
+    accel_bias: Array | None = None  # (3,) what acts besides the setpoints (disturbance estimate)
 
-    def predicted(self, t: float) -> Kinematics:
-        """Forward (or back) to t on the commanded acceleration; yaw at its reported rate."""
-        dt = min(max(t - self.t, -MAX_PREDICTION_S), MAX_PREDICTION_S)
-        if dt == 0.0:
+    def predicted(self, t: float, schedule: Sequence[tuple[float, Array]] = ()) -> Kinematics:
+        """Forward (or back) to mission time t [s]; yaw at its reported rate.
+
+        schedule holds (t_acts, accel): when each recent setpoint starts to act on the vehicle
+        (the telemetry time it answered plus the loop delay) and the world acceleration it asks
+        for, oldest first. Over [self.t, t] the acceleration is piecewise that of the setpoint
+        acting at each moment (a Smith predictor on the commanded acceleration): the state the
+        telemetry reports was made by older setpoints than the one last sent. Without a
+        schedule the last commanded acceleration is held.
+        """
+        t = min(max(t, self.t - MAX_PREDICTION_S), self.t + MAX_PREDICTION_S)
+        if t == self.t:
             return self
+        pos, vel = self.pos.copy(), self.vel.copy()
+        bias = self.accel_bias if self.accel_bias is not None else 0.0
+        if t < self.t or not schedule:
+            dt = t - self.t
+            pos += vel * dt + 0.5 * (self.accel_cmd + bias) * dt * dt
+            vel += (self.accel_cmd + bias) * dt
+        else:
+            cuts = [self.t, *(ts for ts, _ in schedule if self.t < ts < t), t]
+            for a, b in itertools.pairwise(cuts):
+                acc = _acting(schedule, a) + bias
+                d = b - a
+                pos += vel * d + 0.5 * acc * d * d
+                vel += acc * d
+        dt = t - self.t
         return Kinematics(
-            t,
-            self.pos + self.vel * dt + 0.5 * self.accel_cmd * dt * dt,
-            self.vel + self.accel_cmd * dt,
-            self.yaw + self.yaw_rate * dt,
-            self.yaw_rate,
-            self.accel_cmd,
+            t, pos, vel, self.yaw + self.yaw_rate * dt, self.yaw_rate, self.accel_cmd, self.accel_bias
         )
+
+
+class BiasObserver:
+    """The acceleration the setpoints do not explain (a steady wind, the paper's step, a
+    thrust-calibration error): measured acceleration minus the commanded one acting, low-pass
+    filtered. Without it a prediction on commanded acceleration alone is biased by exactly
+    what the integrators are cancelling."""
+
+    def __init__(self, time_constant_s: float = 0.15) -> None:
+        self.tau = time_constant_s
+        self.bias = np.zeros(3)
+        self._prev: tuple[float, Array] | None = None
+
+    def reset(self) -> None:
+        self.bias = np.zeros(3)
+        self._prev = None
+
+    def update(self, t: float, vel: Array, schedule: Sequence[tuple[float, Array]]) -> Array:
+        prev, self._prev = self._prev, (t, vel.copy())
+        if prev is None or not schedule:
+            return self.bias
+        dt = t - prev[0]
+        if not 0.0 < dt < 0.25:
+            return self.bias
+        measured = (vel - prev[1]) / dt
+        commanded = _acting(schedule, 0.5 * (t + prev[0]))
+        self.bias += min(1.0, dt / self.tau) * (measured - commanded - self.bias)
+        return self.bias
+
+
+def _acting(schedule: Sequence[tuple[float, Array]], t: float) -> Array:
+    """The acceleration of the setpoint acting at t: the newest that started at or before t
+    (the oldest known when all start later)."""
+    acc = schedule[0][1]
+    for ts, a in schedule:
+        if ts > t + 1e-9:
+            break
+        acc = a
+    return acc
 
 
 @dataclass

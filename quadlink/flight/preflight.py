@@ -97,7 +97,12 @@ def setup_streams(io: FlightIO, telemetry_hz: float, timeout_s: float) -> None:
         ) from None
     for v in io.vehicles:
         rate = v.session.telemetry.position_rate_hz()
-        if rate < 0.8 * telemetry_hz:
+        if rate < 0.9 * telemetry_hz:
+            io.log(
+                f"  {v.name}: warning: LOCAL_POSITION_NED arrives at {rate:.1f} Hz of {telemetry_hz:g} Hz "
+                "requested (a lossy link: every lost sample is a tick skipped)"
+            )
+        if rate < 0.5 * telemetry_hz:
             raise FlightError(
                 f"{where(v)}: LOCAL_POSITION_NED arrives at {rate:.1f} Hz (vehicle time), "
                 f"{telemetry_hz:g} Hz requested"
@@ -106,7 +111,12 @@ def setup_streams(io: FlightIO, telemetry_hz: float, timeout_s: float) -> None:
             raise FlightError(f"{where(v)}: no ATTITUDE_QUATERNION")
 
 
-def read_parameters(io: FlightIO, s: Scenario, timeout_s: float) -> list[Check]:
+# The simulator's true hover throttle per personality (sitl_mock.autopilot): an embedded
+# fleet is ours, so its calibration is known; ArduPilot's MOT_THST_HOVER overstates it.
+EMBEDDED_HOVER = {PX4: 0.5, ARDUPILOT: 0.36}
+
+
+def read_parameters(io: FlightIO, s: Scenario, timeout_s: float, embedded: bool = False) -> list[Check]:
     """PX4: report COM_OF_LOSS_T and COM_OBL_RC_ACT. ArduPilot: set GUID_OPTIONS bit 3 and
     read it back. Both: the hover throttle when the config leaves it to the vehicle."""
     checks: list[Check] = []
@@ -123,11 +133,13 @@ def read_parameters(io: FlightIO, s: Scenario, timeout_s: float) -> list[Check]:
             checks.append(_ardupilot_guid_options(io, v, got, timeout_s))
         hover_param = "MPC_THR_HOVER" if v.session.autopilot == PX4 else "MOT_THST_HOVER"
         hover = v.cfg.hover_throttle if v.cfg.hover_throttle is not None else got.get(hover_param)
+        if embedded and v.cfg.hover_throttle is None:
+            hover = EMBEDDED_HOVER[v.session.autopilot]
         if hover is None or not 0.05 < hover < 0.95:
             raise FlightError(
                 f"{where(v)}: no hover throttle: set vehicles[].hover_throttle or {hover_param}"
             )
-        if v.cfg.hover_throttle is None and v.session.autopilot == ARDUPILOT:
+        if v.cfg.hover_throttle is None and v.session.autopilot == ARDUPILOT and not embedded:
             io.log(
                 f"  {v.name}: warning: hover throttle from MOT_THST_HOVER ({hover:.3f}); ArduPilot's real "
                 "hover is often lower (SITL: 0.355 against 0.39): set vehicles[].hover_throttle"
@@ -251,7 +263,10 @@ def desired_positions(s: Scenario, t: np.ndarray) -> np.ndarray:
     world[..., 0] = c[:, None] * d[..., 0] - sn[:, None] * d[..., 1]
     world[..., 1] = sn[:, None] * d[..., 0] + c[:, None] * d[..., 1]
     world[..., 2] = d[..., 2]
-    return np.concatenate([ref.pos[:, None, :], ref.pos[:, None, :] + world], axis=1)
+    out = np.concatenate([ref.pos[:, None, :], ref.pos[:, None, :] + world], axis=1)
+    if s.flight.start == "takeoff":  # the reference starts at the take-off altitude
+        out[..., 2] += s.flight.takeoff_altitude_m
+    return out
 
 
 def formation_checks(s: Scenario) -> list[Check]:

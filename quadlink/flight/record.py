@@ -36,9 +36,17 @@ class Track:
 
 
 def metrics_document(
-    s: Scenario, names: list[str], roles: list[str], tracks: list[Track], extra: dict[str, Any]
+    s: Scenario,
+    names: list[str],
+    roles: list[str],
+    tracks: list[Track],
+    extra: dict[str, Any],
+    scenario_offset_s: float = 0.0,
 ) -> dict[str, Any]:
+    """scenario_offset_s: when the simulator's disturbance clock started, in mission time (its
+    events are that much later on the mission clock)."""
     events = s.disturbances.event_times() if s.flight.sim is not None else []
+    events = [e + scenario_offset_s for e in events]
     leads = s.disturbances.event_leads() if s.flight.sim is not None else []
     vehicles: dict[str, Any] = {}
     longest = 0.0

@@ -111,7 +111,7 @@ class Flight(FlightIO):
         self.log(f"quadlink fly: {s.name}: {len(self.vehicles)} vehicles, waiting for their heartbeats")
         preflight.wait_heartbeats(self, f.connect_timeout_s)
         preflight.setup_streams(self, self._hz, f.preflight_timeout_s)
-        checks = preflight.read_parameters(self, s, f.preflight_timeout_s)
+        checks = preflight.read_parameters(self, s, f.preflight_timeout_s, self.embedded)
         preflight.place_in_world(self, s, f.preflight_timeout_s, spawn_origins=self.embedded)
         for v in self.vehicles:
             assert v.profile is not None
@@ -135,7 +135,7 @@ class Flight(FlightIO):
             self.log_text(f"ql vehicle {v.index} {v.name} {v.role} sysid {v.session.sysid}")
 
     def _start_positions(self) -> dict[str, np.ndarray]:
-        pos = preflight.desired_positions(self.s, np.array([0.0]))[0] + self._ref_shift()
+        pos = preflight.desired_positions(self.s, np.array([0.0]))[0]
         return {v.name: pos[v.index] for v in self.vehicles}
 
     def _ref_shift(self) -> np.ndarray:
@@ -181,6 +181,8 @@ class Flight(FlightIO):
             v.loop.reset()
             v.state = FLYING
             v.offboard_seen = False
+            v.schedule.clear()
+            v.bias.reset()
             if v.kin is not None and v.kin_stamp_ms >= 0:  # re-stamped on the mission clock
                 v.kin.t = self._mission_time(v, v.kin_stamp_ms)
             # Lags measured while the fleet ran free (before our stream paced it) are not the
@@ -277,17 +279,26 @@ class Flight(FlightIO):
         origin = v.origin_enu if v.origin_enu is not None else np.zeros(3)
         accel = v.last_command.accel if v.last_command is not None and v.state == FLYING else np.zeros(3)
         v.kin_stamp_ms = p.stamp_ms
+        bias = None
+        if v.state == FLYING and math.isfinite(t) and v.role == "leader":
+            bias = v.bias.update(t, p.vel_enu, v.schedule)
         v.kin = Kinematics(
-            t, origin + p.pos_local_enu, p.vel_enu, float(a.euler_enu_flu[2]), float(a.euler_rates[2]), accel
+            t,
+            origin + p.pos_local_enu,
+            p.vel_enu,
+            float(a.euler_enu_flu[2]),
+            float(a.euler_rates[2]),
+            accel,
+            None if bias is None else bias.copy(),
         )
         if self.phase in (CONNECTING, STREAMING) or (self.phase == MISSION and v.state == WAITING):
             self._maybe_timesync(v, p.stamp_ms)
             self._send_idle(v, p.stamp_ms)
             return
-        # TIMESYNC goes before the setpoint: a lockstep simulator reads up to the setpoint that
-        # answers it, and a request behind it would be read a period late and look like delay.
-        self._maybe_timesync(v, p.stamp_ms)
         if self.phase == MISSION and v.state == FLYING and self.t0_ms is not None:
+            # TIMESYNC goes before the setpoint: a lockstep simulator reads up to the setpoint
+            # that answers it; a request behind it would be read a period late, as delay.
+            self._maybe_timesync(v, p.stamp_ms)
             self._control_tick(v, p.stamp_ms)
 
     def _mission_time(self, v: FlightVehicle, stamp_ms: int) -> float:
@@ -329,9 +340,12 @@ class Flight(FlightIO):
     def _control_tick(self, v: FlightVehicle, stamp_ms: int) -> None:
         assert v.kin is not None and v.loop is not None and v.profile is not None
         s = self.s
-        horizon = (v.session.lag_s or 0.0) if s.flight.prediction else 0.0
+        lag = v.session.lag_s
+        if lag is not None:
+            v.lags.append(lag)
+        horizon = (lag or 0.0) if s.flight.prediction else 0.0
         t_act = v.kin.t + horizon
-        state = v.kin.predicted(t_act)
+        state = v.kin.predicted(t_act, v.schedule)
         ref = s.reference(np.array([t_act]))
         shift = self._ref_shift()
         if v.role == "leader":
@@ -348,6 +362,7 @@ class Flight(FlightIO):
             v.session.link.send(codec.attitude_target(v.session.sysid, stamp_ms, cmd.eta_d, thrust))
             self.tick_latency_s.append(time.monotonic() - v.session.telemetry.position_wall)
             v.last_command, v.last_thrust_norm = cmd, thrust
+            v.schedule.append((t_act, cmd.accel))
             v.ticks += 1
             v.clamps += int(cmd.flags != 0)
             self._record(v, cmd, horizon, thrust)
@@ -357,7 +372,7 @@ class Flight(FlightIO):
 
     def _leader_at(self, t: float) -> Kinematics | None:
         k = self.leader.kin
-        return None if k is None else k.predicted(t)
+        return None if k is None else k.predicted(t, self.leader.schedule)
 
     def _record(self, v: FlightVehicle, cmd: Any, horizon: float, thrust: float) -> None:
         """The error at the telemetry's own time from reported states, and the signals."""
@@ -421,6 +436,14 @@ class Flight(FlightIO):
             v.state, v.lost_at_s = LOST, now
             self._event(v, f"lost: no telemetry for {age:.2f} s: no more setpoints")
         elif v.state == LOST and age < timeout:
+            # Decide on a heartbeat sent after the link came back: the last one before the
+            # loss still says OFFBOARD, while the autopilot's own failsafe has long taken it.
+            hb = v.session.heartbeat
+            if v.back_wall is None:
+                v.back_wall = time.monotonic()
+            if hb is None or hb.wall <= v.back_wall:
+                return
+            v.back_wall = None
             gone = now - (v.lost_at_s or now)
             if v.session.in_offboard and self.leader_lost_at is None and not self.mission_end_reason:
                 self._resume(v, f"link back after {gone:.1f} s, still in {v.session.mode_name}: resumed")
@@ -431,6 +454,8 @@ class Flight(FlightIO):
     def _resume(self, v: FlightVehicle, why: str) -> None:
         assert v.loop is not None
         v.loop.reset()  # (re)entering offboard: integrators start again from zero
+        v.schedule.clear()
+        v.bias.reset()
         v.state = FLYING
         self._event(v, f"{why} (integrators reset)")
 
@@ -539,12 +564,19 @@ class Flight(FlightIO):
             if not v.session.armed:
                 v.state = LANDED
 
+    def _scenario_offset_s(self) -> float:
+        """An embedded fleet starts its disturbances when every vehicle is offboard; the
+        mission clock starts at the first telemetry after the last accepted mode switch. They
+        agree unless a lost COMMAND_ACK made us retry: then the events move by the gap."""
+        t0 = self.leader.session.scenario_t0_ms
+        if not self.embedded or t0 is None or self.t0_ms is None:
+            return 0.0
+        return round((self.leader.fleet_time_s(t0) * 1000.0 - self.t0_ms) / 1000.0, 3)
+
     def _result(self, completed: bool, interrupted: bool) -> FlightResult:
         names = [v.name for v in self.vehicles]
         roles = [v.role for v in self.vehicles]
-        delays = {
-            v.name: (None if v.session.lag_s is None else 1000.0 * v.session.lag_s) for v in self.vehicles
-        }
+        delays = {v.name: (float(np.median(v.lags)) * 1000.0 if v.lags else None) for v in self.vehicles}
         extra = {
             "flown": "mavlink",
             "completed": completed,
@@ -555,7 +587,9 @@ class Flight(FlightIO):
             "vehicles_lost": sorted({e.vehicle for e in self.events if e.what.startswith("lost")}),
             "tick_latency_ms": _percentiles(self.tick_latency_s),
         }
-        doc = metrics_document(self.s, names, roles, self.tracks, extra)
+        offset = self._scenario_offset_s()
+        extra["scenario_clock_offset_s"] = offset
+        doc = metrics_document(self.s, names, roles, self.tracks, extra, offset)
         diverged = any(
             max(v.get("max_abs_m", [0.0])) > self.s.metrics.diverge_error_m for v in doc["vehicles"].values()
         )

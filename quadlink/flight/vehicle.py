@@ -4,6 +4,7 @@ its thrust profile, its outer loop, and what has happened to it."""
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -12,7 +13,7 @@ from numpy.typing import NDArray
 from ..config import VehicleConfig
 from ..mavlink.codec import ThrustProfile
 from ..mavlink.session import Session
-from .control import Command, Kinematics, OuterLoop
+from .control import BiasObserver, Command, Kinematics, OuterLoop
 
 Array = NDArray[np.float64]
 
@@ -50,11 +51,16 @@ class FlightVehicle:
     stream_last_ms: int = -1
     offboard_seen: bool = False  # a heartbeat has shown offboard since we switched it
     last_command: Command | None = None
+    # (mission time the setpoint starts to act, world acceleration it asks for), oldest first
+    schedule: deque[tuple[float, Array]] = field(default_factory=lambda: deque(maxlen=32))
+    bias: BiasObserver = field(default_factory=BiasObserver)
     last_stamp_ms: int = -1
     last_thrust_norm: float = 0.0
     clamps: int = 0
+    lags: list[float] = field(default_factory=list)  # the loop delay [s] each mission tick used
     ticks: int = 0
     lost_at_s: float | None = None
+    back_wall: float | None = None  # wall time its telemetry came back after a loss
     pending_since: float | None = None  # wall time a tick began waiting for the leader
 
     @property

@@ -8,6 +8,7 @@ their answers arrive or are retried, then time out.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import struct
 import time
@@ -111,6 +112,7 @@ class Session:
         self.new_position = False  # a LOCAL_POSITION_NED with a newer stamp arrived
         self.lag_samples: deque[float] = deque(maxlen=16)  # TIMESYNC loop lag [s]
         self._timesync_sent: dict[int, float] = {}
+        self.scenario_t0_ms: int | None = None  # when a simulator's disturbances started
 
     # ------------------------------------------------------------------ who it is
     @property
@@ -218,7 +220,11 @@ class Session:
 
     def _statustext(self, m: Any, wall: float) -> None:
         text = m.text if isinstance(m.text, str) else bytes(m.text).decode(errors="replace")
-        self.statustext.append(text.rstrip("\x00"))
+        text = text.rstrip("\x00")
+        self.statustext.append(text)
+        if text.startswith("scenario t0 ") and text.endswith(" ms"):  # sitl_mock's scenario clock
+            with contextlib.suppress(ValueError):
+                self.scenario_t0_ms = int(text[12:-3])
 
     def _ack(self, m: Any, wall: float) -> None:
         for p in self._pending:

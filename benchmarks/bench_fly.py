@@ -1,0 +1,637 @@
+"""Speed of ``quadlink fly``'s control tick. Run: python benchmarks/bench_fly.py
+
+The tick's latency (telemetry read -> SET_ATTITUDE_TARGET sent, as quadlink measures it in
+metrics.json: median, p99, max) for fleets of growing size flown at 50 Hz in real time
+against the embedded sitl_mock fleet (not lockstep, speed-up 1), and the largest fleet one
+``quadlink fly`` process holds with p99 under 5 ms and no vehicle lost. Target: at least
+50 vehicles.
+
+The quadlink process is pinned to one core and the simulator (its child) to another, so
+that each has a core of its own. Two rows of 7 vehicles come first for reference: the
+shipped configs/formation.yaml (PX4, lockstep) and the PX4 personality in real time.
+Followers sit on a square grid (``--spacing`` m) with the leader in the middle, in a static
+formation; no disturbances; the reference climbs slowly from the ground.
+
+The sweep uses the ArduPilot personality (TCP, a port every 10): with the PX4 personality
+vehicle 10's offboard port (base + 10) is the port every vehicle's ground-station link
+sends to (as PX4 SITL's 14540 + i and 14550), so an embedded PX4 fleet of more than 10
+vehicles cannot be flown; ``--personality px4`` skips those sizes.
+
+The latency starts when quadlink's select() returns with the telemetry, so time a packet
+waits in the socket while quadlink is busy is not in it. The TIMESYNC column is the whole
+loop (telemetry out -> setpoint in) as the vehicles see it, in whole telemetry ticks of the
+simulator (4 ms), median and max over the fleet. 'preempted' counts quadlink's involuntary
+context switches over the whole run (preflight and landing too): more than a few hundred say
+that something else ran on its core (this machine is shared: say so beside the figures).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import pstats
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "configs" / "formation.yaml"
+P99_LIMIT_MS = 5.0
+TARGET_VEHICLES = 50
+OUTER_HZ = 50.0
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+PX4_MAX_VEHICLES = 10  # vehicle 10's PX4 offboard port is the ground-station port (see above)
+RUN_TIMEOUT_EXTRA_S = 300.0  # preflight, landing, and a first run compiling the plant's kernels
+
+# The template of one benchmark flight; _config() fills in the fleet and the rates.
+TEMPLATE: dict[str, Any] = {
+    "name": "bench-fly",
+    "duration_s": 12,
+    "controller": "rise",
+    "followers_model": "quadrotor",
+    "gains": "paper",
+    "rates": {"outer_hz": OUTER_HZ, "attitude_hz": 2000, "plant_hz": 2000},
+    "limits": {
+        "max_tilt_deg": 45,
+        "thrust_min_weight": 0.1,
+        "thrust_max_weight": 2.0,
+        "geofence_enu_m": {"min": [-30, -30, -1], "max": [30, 30, 30]},
+        "min_separation_m": 1.0,
+    },
+    "airframe": {  # as configs/formation.yaml
+        "mass_kg": 0.65,
+        "inertia_kg_m2": [7.5e-3, 7.5e-3, 1.3e-2],
+        "rotors_reversible": True,
+        "airmode": True,
+    },
+    "reference": {
+        "kind": "line",
+        "start_enu_m": [0, 0, 0],
+        "velocity_enu_m_s": [0, 0, 0.1],
+        "yaw_deg": 0,
+    },
+    "formation": {"kind": "static", "offsets_m": []},
+    # No disturbance in the mission. The one step, long after it, only gives the metrics an
+    # event: quadlink's event_metrics() fails on an empty event list (zip strict).
+    "disturbances": {"preset": "none", "leader_step": {"time_s": 1.0e6, "amplitude_n": 0.001}},
+    "flight": {"start": "ground", "prediction": True},
+    "world": {"frame": "gps"},
+    "timeouts": {"connect_s": 30, "preflight_s": 120},
+    "sim": {"mode": "embedded", "personality": "px4", "lockstep": False, "speedup": 1},
+    "logging": {"dir": "runs"},
+}
+
+
+@dataclass
+class Run:
+    label: str
+    vehicles: int
+    personality: str
+    sweep: bool = False  # a fleet size of the sweep (not a reference row)
+    error: str = ""
+    ticks: int = 0
+    median_ms: float | None = None
+    p99_ms: float | None = None
+    max_ms: float | None = None
+    lost: list[str] = field(default_factory=list)
+    events: int = 0
+    completed: bool = False
+    behind_mission: int = 0  # sitl-mock 'falling behind' lines after the whole fleet went offboard
+    behind_total: int = 0
+    timesync_ms: tuple[float, float] | None = None  # median, max over the fleet
+    wall_s: float = 0.0
+    duration_s: float = 0.0
+    preempted: int | None = None  # quadlink's involuntary context switches: another task took its core
+    others_pct: float | None = None  # core 0 busy with anything but quadlink, % of the run's wall time
+    cpu_pct: float | None = None  # quadlink's own CPU time, % of the run's wall time
+
+    @property
+    def rate_hz(self) -> float | None:
+        if not self.ticks or not self.duration_s:
+            return None
+        return self.ticks / (self.vehicles * self.duration_s)
+
+    @property
+    def holds(self) -> bool:
+        return (
+            not self.error
+            and self.completed
+            and not self.lost
+            and self.p99_ms is not None
+            and self.p99_ms < P99_LIMIT_MS
+        )
+
+
+# ---------------------------------------------------------------------------- configs
+def grid_offsets(followers: int, spacing_m: float) -> list[list[float]]:
+    """Followers on a square grid around the leader (the centre left free), nearest rings first."""
+    k = 0
+    while (2 * k + 1) ** 2 - 1 < followers:
+        k += 1
+    cells = [(i, j) for i in range(-k, k + 1) for j in range(-k, k + 1) if (i, j) != (0, 0)]
+    cells.sort(key=lambda c: (max(abs(c[0]), abs(c[1])), math.atan2(c[1], c[0])))
+    return [[i * spacing_m, j * spacing_m, 0.0] for i, j in cells[:followers]]
+
+
+def fleet_config(
+    vehicles: int, duration_s: float, plant_hz: float, spacing_m: float, personality: str
+) -> dict[str, Any]:
+    cfg: dict[str, Any] = json.loads(json.dumps(TEMPLATE))  # a deep copy
+    cfg["sim"]["personality"] = personality
+    offsets = grid_offsets(vehicles - 1, spacing_m)
+    extent = max((max(abs(o[0]), abs(o[1])) for o in offsets), default=0.0) + 10.0
+    cfg["name"] = f"bench-fly-{vehicles}"
+    cfg["duration_s"] = duration_s
+    cfg["rates"].update(attitude_hz=plant_hz, plant_hz=plant_hz)
+    cfg["limits"]["geofence_enu_m"] = {"min": [-extent, -extent, -1.0], "max": [extent, extent, 30.0]}
+    cfg["formation"]["offsets_m"] = offsets
+    return cfg
+
+
+# ---------------------------------------------------------------------------- cores
+def cores() -> tuple[int, int] | None:
+    """(quadlink's core, the simulator's core), or None when fewer than two are available."""
+    mine = sorted(os.sched_getaffinity(0))
+    return (mine[0], mine[1]) if len(mine) >= 2 else None
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for entry in os.scandir("/proc"):
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = Path(entry.path, "stat").read_text()
+        except OSError:
+            continue
+        # pid (comm) state ppid ...: comm may hold spaces and parentheses
+        if int(stat.rpartition(")")[2].split()[1]) == pid:
+            out.append(int(entry.name))
+    return out
+
+
+def _pin_tree(pid: int, core: int, done: set[int]) -> None:
+    """Pin every thread of every descendant of pid to core (the simulator quadlink started)."""
+    for child in _children(pid):
+        try:
+            for task in os.listdir(f"/proc/{child}/task"):
+                tid = int(task)
+                if tid not in done:
+                    os.sched_setaffinity(tid, {core})
+                    done.add(tid)
+        except OSError:
+            continue  # gone already
+        _pin_tree(child, core, done)
+
+
+# ---------------------------------------------------------------------------- profiling
+# quadlink fly under cProfile timed by CPU time, so that time the process spends preempted
+# (this machine may be shared) is not charged to whatever function it was in.
+PROFILE_WRAPPER = """
+import cProfile, runpy, sys, time
+out = sys.argv[1]
+sys.argv = ["quadlink", *sys.argv[2:]]
+prof = cProfile.Profile(time.process_time)
+try:
+    prof.runcall(runpy.run_module, "quadlink", run_name="__main__")
+except SystemExit as exc:
+    code = exc.code
+else:
+    code = 0
+finally:
+    prof.dump_stats(out)
+raise SystemExit(code)
+"""
+
+# (file ending, function): the costs of one control tick and of the loop around it
+PROFILED = [
+    ("quadlink/flight/run.py", "_mission", "the mission loop (everything below is inside it or preflight)"),
+    ("quadlink/flight/io.py", "pump", "select + drain every link + Session.handle"),
+    ("quadlink/mavlink/connection.py", "recv", "one link drained (pymavlink recv_msg loop)"),
+    ("pymavlink/dialects/v20/ardupilotmega.py", "decode", "pymavlink: one message decoded"),
+    ("quadlink/mavlink/session.py", "handle", "one message taken by the session"),
+    ("quadlink/flightlog.py", "write", "one .tlog record"),
+    ("quadlink/flight/run.py", "service", "one pass over every vehicle"),
+    ("quadlink/flight/run.py", "_on_telemetry", "one vehicle's telemetry handled"),
+    ("quadlink/flight/run.py", "_control_tick", "one vehicle's control tick"),
+    (
+        "quadlink/flight/control.py",
+        "leader_step",
+        "the leader's RISE (the first call loads its compiled kernels)",
+    ),
+    (
+        "quadlink/flight/control.py",
+        "follower_step",
+        "a follower's ISMC (the first call loads its compiled kernels)",
+    ),
+    ("quadlink/flight/control.py", "predicted", "a state prediction"),
+    ("quadlink/flight/run.py", "_record", "errors + signals logged per tick"),
+    ("quadlink/mavlink/codec.py", "attitude_target", "SET_ATTITUDE_TARGET built"),
+    ("quadlink/mavlink/connection.py", "send", "one message packed and sent"),
+    ("quadlink/flight/run.py", "_watch", "failsafe watch, per service pass"),
+    ("quadlink/flight/run.py", "_watch_separation", "pairwise separation, per service pass"),
+]
+
+
+def profile_summary(path: Path) -> list[list[str]]:
+    stats: dict[Any, Any] = pstats.Stats(str(path)).stats  # type: ignore[attr-defined]
+    rows = [["function", "calls", "own [s]", "incl. [s]", "incl. per call [us]", "what"]]
+    for ending, name, what in PROFILED:
+        hits = [(k, v) for k, v in stats.items() if k[2] == name and k[0].endswith(ending)]
+        if not hits:
+            continue
+        calls = sum(v[1] for _, v in hits)
+        own = sum(v[2] for _, v in hits)
+        incl = sum(v[3] for _, v in hits)
+        per = 1e6 * incl / calls if calls else 0.0
+        rows.append(
+            [
+                f"{ending.rsplit('/', 1)[-1]}:{name}",
+                str(calls),
+                f"{own:.2f}",
+                f"{incl:.2f}",
+                f"{per:.0f}",
+                what,
+            ]
+        )
+    return rows
+
+
+# ---------------------------------------------------------------------------- one flight
+@dataclass(frozen=True)
+class Case:
+    label: str
+    vehicles: int
+    personality: str
+    config: Path
+    sweep: bool = False
+
+
+def fly(
+    case: Case, out: Path, duration_s: float, pins: tuple[int, int] | None, profile: Path | None = None
+) -> Run:
+    run = Run(case.label, case.vehicles, case.personality, case.sweep, duration_s=duration_s)
+    config = case.config
+    cmd = [sys.executable]
+    cmd += ["-c", PROFILE_WRAPPER, str(profile)] if profile is not None else ["-m", "quadlink"]
+    cmd += ["fly", "--config", str(config), "--out", str(out), "--duration", f"{duration_s:g}", "--quiet"]
+
+    def pin_to_fly_core() -> None:
+        if pins is not None:
+            os.sched_setaffinity(0, {pins[0]})
+
+    core_busy0 = _core_busy_s(pins[0]) if pins is not None else None
+    cpu_s: float | None = None
+    t0 = time.perf_counter()
+    err_path = out.parent / f"{out.name}.stderr"
+    with open(err_path, "wb") as err:
+        proc = subprocess.Popen(
+            cmd,
+            cwd=ROOT,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+            preexec_fn=pin_to_fly_core,  # this script runs no threads
+        )
+        pinned: set[int] = set()
+        deadline = time.monotonic() + duration_s + RUN_TIMEOUT_EXTRA_S
+        while proc.poll() is None:
+            if pins is not None:
+                _pin_tree(proc.pid, pins[1], pinned)
+            run.preempted = _involuntary_switches(proc.pid, run.preempted)
+            cpu_s = _cpu_s(proc.pid, cpu_s)
+            if time.monotonic() > deadline:
+                proc.terminate()
+                try:
+                    proc.wait(20)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+                run.error = f"no end within {duration_s + RUN_TIMEOUT_EXTRA_S:g} s: stopped"
+                break
+            time.sleep(0.05)
+    run.wall_s = time.perf_counter() - t0
+    if cpu_s is not None:
+        run.cpu_pct = 100.0 * cpu_s / run.wall_s
+    if pins is not None and core_busy0 is not None and cpu_s is not None:
+        others = _core_busy_s(pins[0]) - core_busy0 - cpu_s
+        run.others_pct = max(0.0, 100.0 * others / run.wall_s)
+    stderr = err_path.read_text(encoding="utf-8", errors="replace")
+    _read_sim_log(run, out / "sitl-mock.log")
+    metrics = out / "metrics.json"
+    if not metrics.exists():
+        errors = [ln for ln in stderr.splitlines() if "error" in ln.lower()]
+        last = errors[-1] if errors else (stderr.strip().splitlines() or ["no output"])[-1]
+        run.error = run.error or f"exit {proc.returncode}: {last.strip()}"
+        return run
+    doc = json.loads(metrics.read_text(encoding="utf-8"))
+    lat = doc.get("tick_latency_ms") or {}
+    run.ticks = int(lat.get("ticks") or 0)
+    run.median_ms, run.p99_ms, run.max_ms = lat.get("median"), lat.get("p99"), lat.get("max")
+    run.lost = list(doc.get("vehicles_lost") or [])
+    run.events = len(doc.get("events") or [])
+    run.completed = bool(doc.get("completed"))
+    delays = [d for d in (doc.get("loop_delay_ms") or {}).values() if d is not None]
+    run.timesync_ms = (float(sorted(delays)[len(delays) // 2]), max(delays)) if delays else None
+    if not run.completed and not run.error:
+        first = (doc.get("events") or [{}])[0]
+        run.error = f"mission not completed: {first.get('vehicle', '')}: {first.get('what', 'no event')}"
+    return run
+
+
+def _core_busy_s(core: int) -> float:
+    """Seconds the core has been busy (anything but idle and iowait) since boot."""
+    for line in Path("/proc/stat").read_text().splitlines():
+        if line.startswith(f"cpu{core} "):
+            v = [int(x) for x in line.split()[1:]]
+            return (sum(v[:8]) - v[3] - v[4]) / CLOCK_TICKS
+    return 0.0
+
+
+def _cpu_s(pid: int, last: float | None) -> float | None:
+    """The CPU time [s] the process has used so far (the last reading if it is gone)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return last
+    fields = stat.rpartition(")")[2].split()
+    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS
+
+
+def _involuntary_switches(pid: int, last: int | None) -> int | None:
+    try:
+        text = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return last
+    m = re.search(r"^nonvoluntary_ctxt_switches:\s*(\d+)", text, re.MULTILINE)
+    return int(m.group(1)) if m else last
+
+
+def _read_sim_log(run: Run, path: Path) -> None:
+    if not path.exists():
+        return
+    in_mission = False
+    for line in path.read_text(encoding="utf-8", errors="replace").splitlines():
+        if "the whole fleet is offboard" in line:
+            in_mission = True
+        if "falling behind" in line:
+            run.behind_total += 1
+            run.behind_mission += int(in_mission)
+
+
+# ---------------------------------------------------------------------------- report
+def _ms(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"
+
+
+def _row(r: Run) -> list[str]:
+    rate = r.rate_hz
+    behind = "-"
+    if r.behind_total or r.behind_mission:
+        behind = f"yes ({r.behind_mission} in mission, {r.behind_total} in all)"
+    elif r.ticks:
+        behind = "no"
+    return [
+        r.label,
+        r.personality,
+        str(r.vehicles),
+        str(r.ticks),
+        "-" if rate is None else f"{rate:.1f}",
+        _ms(r.median_ms),
+        _ms(r.p99_ms),
+        _ms(r.max_ms),
+        "-" if r.timesync_ms is None else f"{r.timesync_ms[0]:.0f} / {r.timesync_ms[1]:.0f}",
+        str(len(r.lost)),
+        behind,
+        "-" if r.preempted is None else str(r.preempted),
+        "-" if r.cpu_pct is None else f"{r.cpu_pct:.0f}",
+        "-" if r.others_pct is None else f"{r.others_pct:.0f}",
+        f"{r.wall_s:.0f}",
+    ]
+
+
+HEADER = [
+    "case",
+    "autopilot",
+    "vehicles",
+    "ticks",
+    "tick rate [Hz/vehicle]",
+    "median [ms]",
+    "p99 [ms]",
+    "max [ms]",
+    "TIMESYNC med/max [ms]",
+    "lost",
+    "sim falling behind",
+    "preempted",
+    "quadlink CPU [%]",
+    "others on core [%]",
+    "wall [s]",
+]
+
+
+def print_table(rows: list[list[str]], extra: list[str]) -> None:
+    print_rows([HEADER + extra, *rows])
+
+
+def print_profile(path: Path, top: int) -> None:
+    print(
+        "\ncProfile of that flight (CPU time; the whole process, preflight and landing too; "
+        "the profiler's own overhead inflates many small calls; 'ticks' are control ticks):"
+    )
+    rows = profile_summary(path)
+    print_rows(rows)
+    by_name = {row[0]: row for row in rows[1:]}
+    mission, ticks = by_name.get("run.py:_mission"), by_name.get("run.py:_control_tick")
+    if mission and ticks and int(ticks[1]):
+        per = 1e6 * float(mission[3]) / int(ticks[1])
+        print(f"mission loop CPU per control tick (one vehicle, one tick): {per:.0f} us under the profiler")
+    print(f"\ntop {top} by own time:")
+    pstats.Stats(str(path)).sort_stats("tottime").print_stats(top)
+
+
+def print_rows(rows: list[list[str]]) -> None:
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
+    for k, row in enumerate(rows):
+        print("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)).rstrip())
+        if k == 0:
+            print("  ".join("-" * w for w in widths))
+
+
+# ---------------------------------------------------------------------------- main
+def _write_fleet(
+    tmp: Path, n: int, args: argparse.Namespace, personality: str, *, lockstep: bool = False
+) -> Path:
+    path = tmp / f"fleet{n}-{personality}{'-lockstep' if lockstep else ''}.yaml"
+    cfg = fleet_config(n, args.duration, args.plant_hz, args.spacing, personality)
+    cfg["sim"]["lockstep"] = lockstep
+    path.write_text(yaml.safe_dump(cfg, sort_keys=False), encoding="utf-8")
+    return path
+
+
+def _best(runs: list[Run]) -> Run:
+    """The run with the lowest p99 of those that completed (else the last one)."""
+    ok = [r for r in runs if not r.error and r.p99_ms is not None]
+    return min(ok, key=lambda r: r.p99_ms or math.inf) if ok else runs[-1]
+
+
+def parse_args() -> argparse.Namespace:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sizes", default="7,25,50,75,100", help="fleet sizes, leader included, e.g. 7,50")
+    ap.add_argument("--duration", type=float, default=12.0, help="mission length of each flight [s]")
+    ap.add_argument(
+        "--repeat", type=int, default=1, help="flights per case; the one with the lowest p99 is shown"
+    )
+    ap.add_argument(
+        "--personality",
+        choices=("ardupilot", "px4"),
+        default="ardupilot",
+        help=f"the sweep's autopilot personality (px4: at most {PX4_MAX_VEHICLES} vehicles)",
+    )
+    ap.add_argument(
+        "--plant-hz",
+        type=float,
+        default=2000.0,
+        help="simulator physics and companion attitude rate (1000 lets a large fleet keep real time)",
+    )
+    ap.add_argument("--spacing", type=float, default=3.0, help="grid spacing of the followers [m]")
+    ap.add_argument("--no-reference", action="store_true", help="skip the two 7-vehicle reference rows")
+    ap.add_argument(
+        "--profile",
+        type=int,
+        metavar="N",
+        help="also fly N vehicles once in lockstep under cProfile (CPU time) and print the costs",
+    )
+    ap.add_argument(
+        "--profile-top", type=int, default=20, help="functions listed by own time from the profile"
+    )
+    ap.add_argument("--profile-out", metavar="FILE", help="keep the profile (pstats file) there")
+    args = ap.parse_args()
+    try:
+        args.size_list = [int(x) for x in args.sizes.split(",") if x.strip()]
+    except ValueError:
+        ap.error(f"--sizes: expected comma-separated fleet sizes, got {args.sizes!r}")
+    if not args.size_list or any(n < 1 for n in args.size_list):
+        ap.error(f"--sizes: expected fleet sizes >= 1, got {args.sizes!r}")
+    if args.repeat < 1:
+        ap.error(f"--repeat: expected at least 1, got {args.repeat}")
+    if not (math.isfinite(args.duration) and args.duration > 0):
+        ap.error(f"--duration: expected a number of seconds > 0, got {args.duration:g}")
+    return args
+
+
+def main() -> None:
+    args = parse_args()
+    sizes: list[int] = args.size_list
+    pins = cores()
+    if pins is None:
+        print(
+            f"warning: only {len(os.sched_getaffinity(0))} core available: quadlink and the simulator "
+            "share it (the figures are not the one-core-each figures the target asks for)"
+        )
+    else:
+        os.sched_setaffinity(0, {pins[1]})  # this script waits beside the simulator, not on quadlink's core
+        print(f"quadlink fly on core {pins[0]}, sitl_mock on core {pins[1]} ({os.cpu_count()} cores)")
+    print(
+        f"{args.duration:g} s missions at {OUTER_HZ:g} Hz, physics {args.plant_hz:g} Hz, "
+        f"followers {args.spacing:g} m apart, sweep with the {args.personality} personality"
+        f"{f', best of {args.repeat} flights by p99' if args.repeat > 1 else ''}\n",
+        flush=True,
+    )
+
+    shown: list[Run] = []
+    all_p99: list[list[str]] = []
+    skipped = [n for n in sizes if args.personality == "px4" and n > PX4_MAX_VEHICLES]
+    with tempfile.TemporaryDirectory(prefix="bench_fly_") as tmp_name:
+        tmp = Path(tmp_name)
+        cases: list[Case] = []
+        if not args.no_reference:
+            cases.append(Case("configs/formation.yaml, lockstep", 7, "px4", SHIPPED))
+            cases.append(Case("real time", 7, "px4", _write_fleet(tmp, 7, args, "px4")))
+        for n in sizes:
+            if n not in skipped:
+                path = _write_fleet(tmp, n, args, args.personality)
+                cases.append(Case("real time", n, args.personality, path, sweep=True))
+        k = 0
+        for case in cases:
+            runs = []
+            for _ in range(args.repeat):
+                k += 1
+                print(f"  flying {case.vehicles} vehicles ({case.personality}, {case.label}) ...", end=" ")
+                sys.stdout.flush()
+                run = fly(case, tmp / f"run{k}-{case.vehicles}", args.duration, pins)
+                runs.append(run)
+                print(
+                    f"FAILED: {run.error}" if run.error else f"p99 {_ms(run.p99_ms)} ms, {run.wall_s:.0f} s"
+                )
+            shown.append(_best(runs))
+            all_p99.append([_ms(r.p99_ms) for r in runs])
+        prof = Path(args.profile_out) if args.profile_out else tmp / "fly.prof"
+        if args.profile:
+            n = args.profile
+            # In lockstep: the simulator waits for the profiled (slower) loop, so the flight is
+            # the same work per tick as in real time, without vehicles lost to the slowdown.
+            path = _write_fleet(tmp, n, args, args.personality, lockstep=True)
+            case = Case("lockstep, under cProfile", n, args.personality, path)
+            print(f"  flying {n} vehicles ({case.personality}, {case.label}) ...", end=" ", flush=True)
+            run = fly(case, tmp / f"profile-{n}", args.duration, pins, prof)
+            print(f"FAILED: {run.error}" if run.error else f"p99 {_ms(run.p99_ms)} ms, {run.wall_s:.0f} s")
+            shown.append(run)
+            all_p99.append([_ms(run.p99_ms)])
+        print()
+        rows = [_row(r) for r in shown]
+        if args.repeat > 1:
+            for row, p99s in zip(rows, all_p99, strict=True):
+                row.append(", ".join(p99s))
+        print_table(rows, extra=["p99 of each flight [ms]"] if args.repeat > 1 else [])
+        for r in shown:
+            if r.error:
+                print(f"  {r.vehicles} vehicles ({r.personality}, {r.label}): {r.error}")
+            elif r.events:
+                print(
+                    f"  {r.vehicles} vehicles ({r.personality}, {r.label}): {r.events} event(s) in the flight"
+                )
+        for n in skipped:
+            print(f"  {n} vehicles: skipped (an embedded PX4 fleet holds at most {PX4_MAX_VEHICLES})")
+        busy = [r for r in shown if r.others_pct is not None and r.others_pct > 5.0]
+        if busy:
+            print(
+                f"  note: other processes took more than 5 % of quadlink's core in {len(busy)} flight(s): "
+                "the machine was shared, latencies are worse than on a quiet one"
+            )
+        if args.profile and prof.exists():
+            print_profile(prof, args.profile_top)
+            if args.profile_out:
+                print(f"profile kept in {prof}")
+
+    held = [r for r in shown if r.sweep and r.holds]
+    best = max(held, key=lambda r: r.vehicles) if held else None
+    print()
+    if best is None:
+        print(f"largest fleet with p99 < {P99_LIMIT_MS:g} ms and no vehicle lost: none of {sizes}")
+    else:
+        note = " (the simulator fell behind real time during it)" if best.behind_mission else ""
+        print(
+            f"largest fleet with p99 < {P99_LIMIT_MS:g} ms and no vehicle lost: {best.vehicles} vehicles "
+            f"(p99 {_ms(best.p99_ms)} ms){note}"
+        )
+    met = best is not None and best.vehicles >= TARGET_VEHICLES
+    tested = any(r.sweep and r.vehicles >= TARGET_VEHICLES for r in shown)
+    verdict = "MET" if met else ("NOT MET" if tested else "NOT TESTED (no size >= target flown)")
+    cores_note = "" if pins is not None else " (fewer than 2 cores: not the target's setup)"
+    print(
+        f"target: >= {TARGET_VEHICLES} vehicles at {OUTER_HZ:g} Hz with p99 < {P99_LIMIT_MS:g} ms: "
+        f"{verdict}{cores_note}"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,44 @@
+# The formation against real ArduPilot Copter SITL instances (>= 4.3), one per vehicle:
+# instance i serves MAVLink on TCP 5760 + 10 i, e.g.
+#
+#   sim_vehicle.py -v ArduCopter -I 1 --custom-location=47.3977890,8.5456627,488,0 --no-mavproxy
+#
+# (put each instance at its slot below). quadlink sets GUID_OPTIONS bit 3 (so that
+# SET_ATTITUDE_TARGET thrust is thrust, not a climb rate), reads it back, and refuses to fly
+# if it does not stick. The hover throttle is given here: ArduPilot's MOT_THST_HOVER says
+# 0.39 where Copter SITL really hovers at about 0.355 (DESIGN.md s8).
+name: ardupilot-sitl
+duration_s: 100
+controller: rise
+followers_model: quadrotor
+gains: real-link
+
+rates: {outer_hz: 50, attitude_hz: 1000, plant_hz: 1000}
+limits:
+  max_tilt_deg: 35
+  thrust_min_weight: 0.3
+  thrust_max_weight: 1.8
+  geofence_enu_m: {min: [-20, -20, -0.5], max: [20, 20, 15]}
+  min_separation_m: 2.0
+
+reference: {kind: line, start_enu_m: [0, 0, 0], velocity_enu_m_s: [0, 0, 0.05], yaw_deg: 0}
+formation: {kind: rotating_polygon, count: 6, radius_m: 6, rate_rad_s: 0.05}
+disturbances: {preset: none}
+
+vehicles:
+  - {name: leader,    role: leader,   url: "tcp:127.0.0.1:5760", autopilot: ardupilot, hover_throttle: 0.355, spawn_enu_m: [0, 0, 0]}
+  - {name: follower1, role: follower, url: "tcp:127.0.0.1:5770", autopilot: ardupilot, hover_throttle: 0.355, spawn_enu_m: [5.196, 3, 0]}
+  - {name: follower2, role: follower, url: "tcp:127.0.0.1:5780", autopilot: ardupilot, hover_throttle: 0.355, spawn_enu_m: [5.196, -3, 0]}
+  - {name: follower3, role: follower, url: "tcp:127.0.0.1:5790", autopilot: ardupilot, hover_throttle: 0.355, spawn_enu_m: [0, -6, 0]}
+  - {name: follower4, role: follower, url: "tcp:127.0.0.1:5800", autopilot: ardupilot, hover_throttle: 0.355, spawn_enu_m: [-5.196, -3, 0]}
+  - {name: follower5, role: follower, url: "tcp:127.0.0.1:5810", autopilot: ardupilot, hover_throttle: 0.355, spawn_enu_m: [-5.196, 3, 0]}
+  - {name: follower6, role: follower, url: "tcp:127.0.0.1:5820", autopilot: ardupilot, hover_throttle: 0.355, spawn_enu_m: [0, 6, 0]}
+
+flight:
+  start: takeoff            # GUIDED take-off to 2.5 m first; the reference starts there
+  takeoff_altitude_m: 2.5
+world: {frame: gps}
+timeouts: {connect_s: 30, telemetry_s: 0.5, preflight_s: 30, disarm_s: 120}
+failsafe: {leader_lost: hold_then_land, hold_s: 5, battery_min_pct: 30}
+sim: none
+logging: {dir: runs}

@@ -1,0 +1,255 @@
+"""``quadlink fly`` end to end: the shipped formation over real MAVLink (UDP/TCP on loopback,
+pymavlink on both ends) against the embedded sitl_mock fleet in lockstep.
+
+The full-length flights are the issue's acceptance figures; each takes 20-30 s of wall time.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from tests.flyhelp import ROOT, fly, formation_config, pulse_peaks
+
+
+def _read_tlog(path: Path) -> list:
+    log = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+    out = []
+    while (m := log.recv_match()) is not None:
+        out.append(m)
+    return out
+
+
+def _assert_paper_figures(doc: dict, peak_limit: float = 0.2, settle_limit: float = 3.0) -> None:
+    leader = doc["vehicles"]["leader"]
+    assert len(pulse_peaks(doc, 10.0)) == len(pulse_peaks(doc, 60.0)) == 6
+    assert max(leader["steady_mean_abs_m"]) <= 5e-3, leader["steady_mean_abs_m"]
+    step = next(e for e in leader["events"] if e["t_s"] == 50.0)
+    assert step["peak_norm_m"] <= 0.2, step
+    for name, (peak, settle) in {**pulse_peaks(doc, 10.0), **pulse_peaks(doc, 60.0)}.items():
+        assert peak <= peak_limit, (name, peak)
+        assert settle is not None and settle <= settle_limit, (name, settle)
+    assert doc["vehicles_lost"] == [] and doc["completed"] and not doc["diverged"]
+
+
+def test_end_to_end_as_a_user_runs_it(tmp_path: Path) -> None:
+    """The shipped config, shortened, in a subprocess; then its tlog read back with pymavlink."""
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "quadlink",
+            "fly",
+            "--config",
+            str(ROOT / "configs" / "formation.yaml"),
+            "--duration",
+            "14",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert f"writing to {out}" in proc.stderr
+    assert "OK: flight log" in proc.stdout
+    doc = json.loads((out / "metrics.json").read_text())
+    assert set(doc["vehicles"]) == {"leader", *(f"follower{i}" for i in range(1, 7))}
+    for name, (peak, settle) in pulse_peaks(doc, 10.0).items():
+        assert peak <= 0.2 and settle is not None and settle <= 3.0, (name, peak, settle)
+    msgs = _read_tlog(out / "flight.tlog")
+    kinds = {m.get_type() for m in msgs}
+    assert {
+        "HEARTBEAT",
+        "LOCAL_POSITION_NED",
+        "ATTITUDE_QUATERNION",
+        "SET_ATTITUDE_TARGET",
+        "COMMAND_LONG",
+        "COMMAND_ACK",
+        "TIMESYNC",
+        "DEBUG_FLOAT_ARRAY",
+        "STATUSTEXT",
+    } <= kinds
+    setpoints = [m for m in msgs if m.get_type() == "SET_ATTITUDE_TARGET"]
+    assert {m.target_system for m in setpoints} == set(range(1, 8))
+    signals = [m for m in msgs if m.get_type() == "DEBUG_FLOAT_ARRAY"]
+    assert {m.get_srcSystem() for m in signals} == {255} and {m.array_id for m in signals} == set(range(7))
+    acks = [m for m in msgs if m.get_type() == "COMMAND_ACK" and m.command == 176]
+    assert len(acks) >= 7 and all(m.result == 0 for m in acks)
+    # every vehicle landed and disarmed at the end
+    last_hb = {m.get_srcSystem(): m for m in msgs if m.get_type() == "HEARTBEAT" and m.get_srcSystem() < 255}
+    assert all(not hb.base_mode & 128 for hb in last_hb.values())
+
+
+@pytest.mark.parametrize("personality", ["px4", "ardupilot"])
+def test_formation_meets_the_issue_figures(tmp_path: Path, personality: str) -> None:
+    cfg = formation_config(tmp_path, sim={"personality": personality})
+    code, doc = fly(cfg, tmp_path / "run")
+    assert code == 0
+    _assert_paper_figures(doc)
+    if personality == "ardupilot":
+        msgs = _read_tlog(tmp_path / "run" / "flight.tlog")
+        last = {
+            m.get_srcSystem(): m
+            for m in msgs
+            if m.get_type() == "PARAM_VALUE" and m.param_id == "GUID_OPTIONS"
+        }
+        assert set(last) == set(range(1, 8)) and all(int(m.param_value) & 8 for m in last.values())
+
+
+def test_lossy_delayed_links(tmp_path: Path) -> None:
+    """10 % loss and 20 +- 10 ms one way on every link, both directions, lockstep, with the
+    gain profile for real links (the paper's ISMC gains peak at 0.26-0.56 m here)."""
+    cfg = formation_config(tmp_path, gains="real-link", sim={"faults": "loss=0.1,delay=0.02,jitter=0.01"})
+    code, doc = fly(cfg, tmp_path / "run")
+    assert doc["completed"] and not doc["diverged"] and doc["vehicles_lost"] == []
+    assert code == 0
+    assert max(doc["vehicles"]["leader"]["steady_mean_abs_m"]) <= 0.01
+    for name, (peak, _settle) in {**pulse_peaks(doc, 10.0), **pulse_peaks(doc, 60.0)}.items():
+        assert peak <= 0.5, (name, peak)
+    assert all(d is not None and 25.0 < d < 90.0 for d in doc["loop_delay_ms"].values()), doc["loop_delay_ms"]
+
+
+def test_a_follower_link_cut_for_5_s(tmp_path: Path) -> None:
+    """follower2 (fleet index 2) loses its link 54-59 s into the mission: it fails safe on its
+    side (PX4's offboard loss: hold where it is), the others keep formation through the 60 s
+    gust, the run reports it. (The hexagon turns at 0.1 rad/s, so follower1's slot reaches the
+    held follower2 about 10 s later: there the separation watch would hold the formation.)"""
+    cfg = formation_config(tmp_path, sim={"faults": "@2:cut=54-59"})
+    code, doc = fly(cfg, tmp_path / "run", duration=63)
+    assert code == 1  # a lost vehicle is a flight that did not meet its limits
+    assert doc["vehicles_lost"] == ["follower2"] and doc["completed"]
+    what = [e for e in doc["events"] if e["vehicle"] == "follower2"]
+    assert what[0]["what"].startswith("lost") and 54.0 < what[0]["t_s"] < 55.0
+    assert "released" in what[1]["what"] and "AUTO.LOITER" in what[1]["what"]
+    assert len(what) == 2 and 59.0 < what[1]["t_s"] < 61.0
+    others = {k: v for k, v in pulse_peaks(doc, 60.0).items() if k != "follower2"}
+    assert len(others) == 5 and all(p <= 0.2 for p, _ in others.values()), others
+    msgs = _read_tlog(tmp_path / "run" / "flight.tlog")
+    # its own failsafe took it during the cut (the STATUSTEXT saying so was lost with the link):
+    # the heartbeats after it show AUTO.LOITER, and no setpoint went to it after its loss
+    modes = [m.custom_mode for m in msgs if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 3]
+    assert (4 << 16 | 3 << 24) in modes[modes.index(6 << 16) :]
+    lost_at = what[0]["t_s"]
+    sent = [m for m in msgs if m.get_type() == "DEBUG_FLOAT_ARRAY" and m.array_id == 2]
+    assert sent and max(m.data[0] for m in sent) < lost_at
+
+
+def test_a_lost_leader_makes_the_followers_hold_then_land(tmp_path: Path) -> None:
+    cfg = formation_config(tmp_path, sim={"faults": "@0:cut=8-200"}, failsafe={"hold_s": 3})
+    code, doc = fly(cfg, tmp_path / "run", duration=40)
+    assert code == 1 and not doc["completed"]
+    events = [(e["vehicle"], e["what"]) for e in doc["events"]]
+    assert events[0][0] == "leader" and events[0][1].startswith("lost")
+    assert any(v == "leader" and "followers hold" in w for v, w in events)
+    msgs = _read_tlog(tmp_path / "run" / "flight.tlog")
+    followers = set(range(2, 8))
+    modes = [(m.get_srcSystem(), m.text) for m in msgs if m.get_type() == "STATUSTEXT"]
+    assert {s for s, t in modes if t == "Mode AUTO.LOITER"} >= followers
+    assert {s for s, t in modes if t == "Landing detected: disarmed"} >= followers
+
+
+def test_a_vehicle_that_does_not_answer_is_named(tmp_path: Path) -> None:
+    cfg = formation_config(
+        tmp_path,
+        sim="none",
+        vehicles=[{"name": "leader", "role": "leader", "url": "udpin:127.0.0.1:47311"}]
+        + [{"name": f"f{i}", "role": "follower", "url": f"udpin:127.0.0.1:{47312 + i}"} for i in range(6)],
+        timeouts={"connect_s": 1.0},
+    )
+    proc = subprocess.run(
+        [sys.executable, "-m", "quadlink", "fly", "--config", str(cfg), "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 1
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith("quadlink: error: leader (udpin:127.0.0.1:47311)") and "no HEARTBEAT" in last
+
+
+def test_preflight_refuses_a_formation_outside_its_geofence(tmp_path: Path) -> None:
+    cfg = formation_config(tmp_path, limits={"geofence_enu_m": {"min": [-30, -30, -1], "max": [30, 30, 5]}})
+    code, doc = fly(cfg, tmp_path / "run", duration=100)
+    assert code == 1 and doc == {}  # nothing armed, nothing flown
+    msgs = _read_tlog(tmp_path / "run" / "flight.tlog")
+    assert not [m for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 400]
+
+
+def test_kill_9_leaves_a_readable_log_and_no_simulator(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "quadlink",
+            "fly",
+            "--config",
+            str(ROOT / "configs" / "formation.yaml"),
+            "--out",
+            str(out),
+            "--quiet",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        tlog = out / "flight.tlog"
+        while time.monotonic() < deadline and (not tlog.exists() or tlog.stat().st_size < 400_000):
+            time.sleep(0.2)
+        assert tlog.exists() and tlog.stat().st_size >= 400_000
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+    msgs = _read_tlog(tlog)
+    assert len(msgs) > 3000 and any(m.get_type() == "SET_ATTITUDE_TARGET" for m in msgs)
+    sim_log = out / "sitl-mock.log"
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and "stopped at" not in sim_log.read_text():
+        time.sleep(0.2)
+    assert "stopped at" in sim_log.read_text()  # the embedded fleet noticed and exited
+
+
+def test_ctrl_c_lands_and_writes_the_metrics(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "quadlink",
+            "fly",
+            "--config",
+            str(ROOT / "configs" / "formation.yaml"),
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        tlog = out / "flight.tlog"
+        while time.monotonic() < deadline and (not tlog.exists() or tlog.stat().st_size < 600_000):
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130, stderr[-1500:]
+    assert "landing" in stderr and "INTERRUPTED" in stdout
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["interrupted"] and not doc["completed"]

@@ -15,14 +15,18 @@ formation; no disturbances; the reference climbs slowly from the ground.
 The sweep uses the ArduPilot personality (TCP, a port every 10): with the PX4 personality
 vehicle 10's offboard port (base + 10) is the port every vehicle's ground-station link
 sends to (as PX4 SITL's 14540 + i and 14550), so an embedded PX4 fleet of more than 10
-vehicles cannot be flown; ``--personality px4`` skips those sizes.
+vehicles cannot be flown; ``--personality px4`` skips those sizes. Over TCP nothing is
+dropped: a quadlink that falls behind reads a backlog of old telemetry.
 
-The latency starts when quadlink's select() returns with the telemetry, so time a packet
-waits in the socket while quadlink is busy is not in it. The TIMESYNC column is the whole
-loop (telemetry out -> setpoint in) as the vehicles see it, in whole telemetry ticks of the
-simulator (4 ms), median and max over the fleet. 'preempted' counts quadlink's involuntary
-context switches over the whole run (preflight and landing too): more than a few hundred say
-that something else ran on its core (this machine is shared: say so beside the figures).
+A fleet is held when its flight completed, no vehicle was lost, every vehicle got at least
+95 % of its 50 Hz ticks (a loop that falls behind skips ticks: the tick rate column) and
+the p99 is under 5 ms. The latency starts when quadlink's select() returns with the
+telemetry, so time a packet waits in the socket while quadlink is busy is not in it. The
+TIMESYNC column is the whole loop (telemetry out -> setpoint in) as the vehicles see it, in
+whole telemetry ticks of the simulator (4 ms), median and max over the fleet. 'preempted'
+counts quadlink's involuntary context switches over the whole run (preflight and landing
+too) and 'others on core' the share of quadlink's core that other processes took: on a
+shared machine both say how far the figures are from a quiet one's.
 """
 
 from __future__ import annotations
@@ -47,12 +51,13 @@ ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "configs" / "formation.yaml"
 P99_LIMIT_MS = 5.0
 TARGET_VEHICLES = 50
+MIN_RATE_FRACTION = 0.95  # of the 50 Hz ticks every vehicle must get for the fleet to be held
 OUTER_HZ = 50.0
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 PX4_MAX_VEHICLES = 10  # vehicle 10's PX4 offboard port is the ground-station port (see above)
 RUN_TIMEOUT_EXTRA_S = 300.0  # preflight, landing, and a first run compiling the plant's kernels
 
-# The template of one benchmark flight; _config() fills in the fleet and the rates.
+# The template of one benchmark flight; fleet_config() fills in the fleet and the rates.
 TEMPLATE: dict[str, Any] = {
     "name": "bench-fly",
     "duration_s": 12,
@@ -128,6 +133,7 @@ class Run:
             and not self.lost
             and self.p99_ms is not None
             and self.p99_ms < P99_LIMIT_MS
+            and (self.rate_hz or 0.0) >= MIN_RATE_FRACTION * OUTER_HZ
         )
 
 
@@ -304,9 +310,11 @@ def fly(
         )
         pinned: set[int] = set()
         deadline = time.monotonic() + duration_s + RUN_TIMEOUT_EXTRA_S
+        next_scan = 0.0
         while proc.poll() is None:
-            if pins is not None:
+            if pins is not None and time.monotonic() >= next_scan:
                 _pin_tree(proc.pid, pins[1], pinned)
+                next_scan = time.monotonic() + (1.0 if pinned else 0.0)  # the simulator found: rarely
             run.preempted = _involuntary_switches(proc.pid, run.preempted)
             cpu_s = _cpu_s(proc.pid, cpu_s)
             if time.monotonic() > deadline:
@@ -616,12 +624,12 @@ def main() -> None:
     best = max(held, key=lambda r: r.vehicles) if held else None
     print()
     if best is None:
-        print(f"largest fleet with p99 < {P99_LIMIT_MS:g} ms and no vehicle lost: none of {sizes}")
+        print(f"largest fleet held (p99 < {P99_LIMIT_MS:g} ms, 50 Hz, no vehicle lost): none of {sizes}")
     else:
         note = " (the simulator fell behind real time during it)" if best.behind_mission else ""
         print(
-            f"largest fleet with p99 < {P99_LIMIT_MS:g} ms and no vehicle lost: {best.vehicles} vehicles "
-            f"(p99 {_ms(best.p99_ms)} ms){note}"
+            f"largest fleet held (p99 < {P99_LIMIT_MS:g} ms, 50 Hz, no vehicle lost): "
+            f"{best.vehicles} vehicles (p99 {_ms(best.p99_ms)} ms){note}"
         )
     met = best is not None and best.vehicles >= TARGET_VEHICLES
     tested = any(r.sweep and r.vehicles >= TARGET_VEHICLES for r in shown)

@@ -256,6 +256,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     check.add_argument("--config", required=True, help="flight YAML")
     check.set_defaults(func=_run_check)
+    from . import companion
+
+    comp = sub.add_parser(
+        "companion",
+        help="the attitude RISE beside one vehicle: SET_ATTITUDE_TARGET in, torque out",
+        description=" ".join((companion.__doc__ or "").split("\n\n")[0].replace("``", "").split()),
+    )
+    companion.add_arguments(comp)
+    comp.set_defaults(func=companion.run_from_args)
     return parser
 
 

@@ -171,10 +171,10 @@ def main(argv: list[str] | None = None) -> int:
             f"sitl-mock: {cfg.n} {cfg.personality} vehicle(s), {mode}, physics {cfg.physics_hz:g} Hz",
             flush=True,
         )
-        default_base = 5760 if cfg.personality == "ardupilot" else 14540
-        print(f"sitl-mock: base port {cfg.base_port or default_base}", flush=True)
         for line in fleet.endpoints():
             print(line, flush=True)
+        default_base = 5760 if cfg.personality == "ardupilot" else 14540
+        print(f"sitl-mock: base port {cfg.base_port or default_base}", flush=True)
         print("sitl-mock: ready", flush=True)
         fleet.run(_stopper(stopping, args.parent), duration_s=args.duration)
         print(f"sitl-mock: stopped at t = {fleet.t:.2f} s", flush=True)

@@ -83,7 +83,6 @@ def test_ctrl_c_writes_what_was_simulated(tmp_path: Path) -> None:
             "2000",
             "--out",
             str(tmp_path),
-            "--quiet",
         ],
         cwd=ROOT,
         stdout=subprocess.PIPE,
@@ -91,9 +90,16 @@ def test_ctrl_c_writes_what_was_simulated(tmp_path: Path) -> None:
         text=True,
     )
     try:
-        time.sleep(6.0)  # past loading the kernels, into the run
+        head = []
+        deadline = time.monotonic() + 300  # a fresh cache compiles the kernels first
+        while time.monotonic() < deadline:  # into the run: the first progress line
+            line = p.stderr.readline()  # type: ignore[union-attr]
+            head.append(line)
+            if not line or ("simulating" in line and float(line.split("%")[0].split()[-1]) >= 10.0):
+                break
         p.send_signal(signal.SIGINT)
         _, err = p.communicate(timeout=120)
+        err = "".join(head) + err
     finally:
         if p.poll() is None:
             p.kill()

@@ -253,3 +253,44 @@ def test_ctrl_c_lands_and_writes_the_metrics(tmp_path: Path) -> None:
     assert "landing" in stderr and "INTERRUPTED" in stdout
     doc = json.loads((out / "metrics.json").read_text())
     assert doc["interrupted"] and not doc["completed"]
+
+
+def test_a_vehicle_taken_over_is_released_not_fought(tmp_path: Path) -> None:
+    """A ground station switches follower1 to AUTO.LOITER mid-flight (over sitl_mock's ground
+    station link, as a pilot would): quadlink releases it and sends it nothing more."""
+    import re
+    import threading
+
+    out = tmp_path / "run"
+    took_over: list[float] = []
+
+    def ground_station() -> None:
+        log = out / "sitl-mock.log"
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            text = log.read_text() if log.exists() else ""
+            if "scenario clock starts" in text:
+                break
+            time.sleep(0.05)
+        else:
+            return
+        base = int(re.search(r"base port (\d+)", text).group(1))  # type: ignore[union-attr]
+        time.sleep(1.0)
+        gcs = mavutil.mavlink_connection(
+            f"udpout:127.0.0.1:{base + 4030 + 1}", source_system=250, dialect="ardupilotmega"
+        )
+        gcs.mav.command_long_send(2, 1, 176, 0, 1, 4, 3, 0, 0, 0, 0)  # PX4 AUTO.LOITER
+        took_over.append(time.monotonic())
+        gcs.close()
+
+    thread = threading.Thread(target=ground_station, daemon=True)
+    thread.start()
+    code, doc = fly(formation_config(tmp_path), out, duration=12)
+    thread.join(5)
+    assert took_over and code == 1
+    ev = [e for e in doc["events"] if e["vehicle"] == "follower1"]
+    assert ev and ev[0]["what"] == "left offboard (now AUTO.LOITER): released, not fought"
+    msgs = _read_tlog(out / "flight.tlog")
+    ticks = [m.data[0] for m in msgs if m.get_type() == "DEBUG_FLOAT_ARRAY" and m.array_id == 1]
+    assert ticks and max(ticks) <= ev[0]["t_s"] + 1e-6
+    assert doc["vehicles"]["follower2"]["samples"] > doc["vehicles"]["follower1"]["samples"]

@@ -68,3 +68,19 @@ def test_bottom_layer_imports_nothing_above_it() -> None:
     for mod, names in _modules("quadlink").items():
         if mod.startswith(bottom):
             assert not [n for n in names if n.startswith(upper)], mod
+
+
+def test_only_the_mavlink_package_touches_pymavlink() -> None:
+    for mod, names in _modules("quadlink").items():
+        if any(n.startswith("pymavlink") for n in names):
+            assert mod.startswith("quadlink/mavlink/"), f"{mod} imports pymavlink"
+
+
+def test_frames_change_only_in_quadlink_frames() -> None:
+    """No module but frames (and the codec's hand-inlined NED->ENU swap) builds rotations."""
+    for mod in _modules("quadlink"):
+        if mod in ("quadlink/frames.py", "quadlink/mavlink/codec.py"):
+            continue
+        text = (ROOT / mod).read_text()
+        for marker in ("ned_to_enu(", "enu_to_ned(", "frd_to_flu("):
+            assert f"def {marker}" not in text, f"{mod} defines {marker}"

@@ -9,10 +9,10 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from pymavlink.dialects.v20 import ardupilotmega as mav
-
 from ..errors import FlightError
 from ..flightlog import TlogWriter
+from ..mavlink import mav
+from ..mavlink.codec import LogEncoder
 from ..mavlink.connection import SOURCE_COMPONENT, SOURCE_SYSTEM
 from .vehicle import FlightVehicle
 
@@ -25,15 +25,15 @@ class FlightIO:
         self.tlog = tlog
         self.log = log
         # Our own messages for the log only (never sent): signals, events, the vehicle table.
-        self._log_encoder = mav.MAVLink(None, srcSystem=SOURCE_SYSTEM, srcComponent=SOURCE_COMPONENT)
+        self._log_encoder = LogEncoder(SOURCE_SYSTEM, SOURCE_COMPONENT)
         self.stop_requested = False
         self.last_rx_wall = time.monotonic()
 
     def log_message(self, msg: Any) -> None:
-        self.tlog.write(msg.pack(self._log_encoder))
+        self.tlog.write(self._log_encoder.pack(msg))
 
     def log_text(self, text: str, severity: int = mav.MAV_SEVERITY_INFO) -> None:
-        self.log_message(mav.MAVLink_statustext_message(severity, text.encode()[:50]))
+        self.tlog.write(self._log_encoder.statustext(text, severity))
 
     def pump(self, timeout_s: float) -> int:
         """Wait up to timeout_s for traffic, then drain every link; returns messages read."""

@@ -8,11 +8,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from ..config import Scenario
 from ..errors import FlightError
 from ..frames import geodetic_to_enu
+from ..mavlink import mav
 from ..mavlink.codec import ThrustProfile
 from ..mavlink.session import ARDUPILOT, PX4, Pending
 from .io import FlightIO

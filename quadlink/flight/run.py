@@ -17,13 +17,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from ..config import Scenario
 from ..control.leader import Limits
 from ..errors import FlightError
 from ..flightlog import TlogWriter
-from ..mavlink import codec
+from ..mavlink import codec, mav
 from ..mavlink.connection import Link
 from ..mavlink.session import PX4, Session
 from . import preflight

@@ -6,3 +6,7 @@ import os
 
 # MAVLink 2 from the first packet (signing, and the extension fields PX4 and ArduPilot send).
 os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import ardupilotmega as mav
+
+__all__ = ["mav"]

@@ -161,3 +161,17 @@ def signals(array_id: int, stamp_ms: int, values: Array) -> Any:
 
 def named_value(stamp_ms: int, name: str, value: float) -> Any:
     return mav.MAVLink_named_value_float_message(int(stamp_ms) & 0xFFFFFFFF, name.encode()[:10], float(value))
+
+
+class LogEncoder:
+    """Packs our own messages for the flight log only (never sent): the controller's signals,
+    events and the vehicle table, from our system and component ids."""
+
+    def __init__(self, system: int, component: int) -> None:
+        self._mav = mav.MAVLink(None, srcSystem=system, srcComponent=component)
+
+    def pack(self, msg: Any) -> bytes:
+        return bytes(msg.pack(self._mav))
+
+    def statustext(self, text: str, severity: int = mav.MAV_SEVERITY_INFO) -> bytes:
+        return self.pack(mav.MAVLink_statustext_message(severity, text.encode()[:50]))

@@ -71,6 +71,9 @@ def row(doc: dict[str, Any]) -> tuple[str, str, str, str]:
     leader = next(v for v in vs.values() if v.get("role") == "leader")
     delay = max((d for d in doc.get("loop_delay_ms", {}).values() if d is not None), default=float("nan"))
     lost = ", ".join(doc.get("vehicles_lost", [])) or "none"
+    if not peaks and doc.get("events"):
+        e = doc["events"][0]
+        lost = f"ended at {e['t_s']:.1f} s: {e['what'][:50]}"
     return (
         f"{1000 * max(peaks):.0f}" if peaks else "-",
         f"{1000 * leader.get('steady_mean_norm_m', float('nan')):.2f}",

@@ -18,15 +18,19 @@ sends to (as PX4 SITL's 14540 + i and 14550), so an embedded PX4 fleet of more t
 vehicles cannot be flown; ``--personality px4`` skips those sizes. Over TCP nothing is
 dropped: a quadlink that falls behind reads a backlog of old telemetry.
 
-A fleet is held when its flight completed, no vehicle was lost, every vehicle got at least
-95 % of its 50 Hz ticks (a loop that falls behind skips ticks: the tick rate column) and
-the p99 is under 5 ms. The latency starts when quadlink's select() returns with the
-telemetry, so time a packet waits in the socket while quadlink is busy is not in it. The
-TIMESYNC column is the whole loop (telemetry out -> setpoint in) as the vehicles see it, in
-whole telemetry ticks of the simulator (4 ms), median and max over the fleet. 'preempted'
-counts quadlink's involuntary context switches over the whole run (preflight and landing
-too) and 'others on core' the share of quadlink's core that other processes took: on a
-shared machine both say how far the figures are from a quiet one's.
+After the sweep, the gap between the largest size held and the next size flown is halved
+until it is small (``--no-bisect`` skips this). A fleet is held when its flight completed,
+no vehicle was lost, every vehicle got at least 95 % of its 50 Hz ticks (a loop that falls
+behind skips ticks: the tick rate column) and the p99 is under 5 ms.
+
+The latency starts when quadlink's select() returns with the telemetry, so time a packet
+waits in the socket while quadlink is busy is not in it. The TIMESYNC column is the whole
+loop (telemetry out -> setpoint in) as the vehicles see it, in whole telemetry ticks of the
+simulator (4 ms), median and max over the fleet. Over the mission (quadlink's 'mission
+started' to its landing): quadlink's CPU time as a share of its core and per control tick
+(mission CPU / ticks: idle polling included), and the share of its core that other
+processes took. 'preempted' counts quadlink's involuntary context switches over the whole
+run: on a shared machine these two columns say how far the figures are from a quiet one's.
 """
 
 from __future__ import annotations
@@ -116,8 +120,10 @@ class Run:
     wall_s: float = 0.0
     duration_s: float = 0.0
     preempted: int | None = None  # quadlink's involuntary context switches: another task took its core
-    others_pct: float | None = None  # core 0 busy with anything but quadlink, % of the run's wall time
-    cpu_pct: float | None = None  # quadlink's own CPU time, % of the run's wall time
+    # in the mission (quadlink's 'mission started' to its landing):
+    others_pct: float | None = None  # quadlink's core busy with anything else, % of wall time
+    cpu_pct: float | None = None  # quadlink's own CPU time, % of wall time
+    cpu_per_tick_us: float | None = None  # quadlink's CPU time per control tick (one vehicle)
 
     @property
     def rate_hz(self) -> float | None:
@@ -282,24 +288,38 @@ class Case:
     sweep: bool = False
 
 
+MISSION_START = "mission started"  # quadlink fly's progress lines (stderr, without --quiet)
+MISSION_END = ("quadlink fly: landing", "mission ended early", "interrupted")
+
+
+@dataclass
+class _Sample:
+    wall: float
+    cpu_s: float  # quadlink's CPU time so far
+    core_s: float  # quadlink's core busy time so far (anything)
+
+
 def fly(
     case: Case, out: Path, duration_s: float, pins: tuple[int, int] | None, profile: Path | None = None
 ) -> Run:
+    """One flight: quadlink fly pinned to pins[0], its simulator to pins[1]; the mission phase
+    (from quadlink's 'mission started' to its landing) is sampled for the CPU columns."""
     run = Run(case.label, case.vehicles, case.personality, case.sweep, duration_s=duration_s)
-    config = case.config
     cmd = [sys.executable]
     cmd += ["-c", PROFILE_WRAPPER, str(profile)] if profile is not None else ["-m", "quadlink"]
-    cmd += ["fly", "--config", str(config), "--out", str(out), "--duration", f"{duration_s:g}", "--quiet"]
+    cmd += ["fly", "--config", str(case.config), "--out", str(out), "--duration", f"{duration_s:g}"]
 
     def pin_to_fly_core() -> None:
         if pins is not None:
             os.sched_setaffinity(0, {pins[0]})
 
-    core_busy0 = _core_busy_s(pins[0]) if pins is not None else None
-    cpu_s: float | None = None
+    core = pins[0] if pins is not None else None
+    cpu_s = 0.0
+    start: _Sample | None = None
+    end: _Sample | None = None
     t0 = time.perf_counter()
     err_path = out.parent / f"{out.name}.stderr"
-    with open(err_path, "wb") as err:
+    with open(err_path, "wb") as err, open(err_path, "rb") as progress:
         proc = subprocess.Popen(
             cmd,
             cwd=ROOT,
@@ -311,12 +331,20 @@ def fly(
         pinned: set[int] = set()
         deadline = time.monotonic() + duration_s + RUN_TIMEOUT_EXTRA_S
         next_scan = 0.0
+        seen = b""
         while proc.poll() is None:
             if pins is not None and time.monotonic() >= next_scan:
                 _pin_tree(proc.pid, pins[1], pinned)
                 next_scan = time.monotonic() + (1.0 if pinned else 0.0)  # the simulator found: rarely
             run.preempted = _involuntary_switches(proc.pid, run.preempted)
             cpu_s = _cpu_s(proc.pid, cpu_s)
+            seen = (seen + progress.read())[-4096:]
+            text = seen.decode(errors="replace")
+            if start is None and MISSION_START in text:
+                start = _Sample(time.perf_counter(), cpu_s, _core_busy_s(core))
+                seen = b""
+            elif start is not None and end is None and any(m in text for m in MISSION_END):
+                end = _Sample(time.perf_counter(), cpu_s, _core_busy_s(core))
             if time.monotonic() > deadline:
                 proc.terminate()
                 try:
@@ -328,11 +356,6 @@ def fly(
                 break
             time.sleep(0.05)
     run.wall_s = time.perf_counter() - t0
-    if cpu_s is not None:
-        run.cpu_pct = 100.0 * cpu_s / run.wall_s
-    if pins is not None and core_busy0 is not None and cpu_s is not None:
-        others = _core_busy_s(pins[0]) - core_busy0 - cpu_s
-        run.others_pct = max(0.0, 100.0 * others / run.wall_s)
     stderr = err_path.read_text(encoding="utf-8", errors="replace")
     _read_sim_log(run, out / "sitl-mock.log")
     metrics = out / "metrics.json"
@@ -350,14 +373,23 @@ def fly(
     run.completed = bool(doc.get("completed"))
     delays = [d for d in (doc.get("loop_delay_ms") or {}).values() if d is not None]
     run.timesync_ms = (float(sorted(delays)[len(delays) // 2]), max(delays)) if delays else None
+    if start is not None and end is not None and end.wall > start.wall:
+        span = end.wall - start.wall
+        used = end.cpu_s - start.cpu_s
+        run.cpu_pct = 100.0 * used / span
+        run.cpu_per_tick_us = 1e6 * used / run.ticks if run.ticks else None
+        if core is not None:
+            run.others_pct = max(0.0, 100.0 * (end.core_s - start.core_s - used) / span)
     if not run.completed and not run.error:
         first = (doc.get("events") or [{}])[0]
         run.error = f"mission not completed: {first.get('vehicle', '')}: {first.get('what', 'no event')}"
     return run
 
 
-def _core_busy_s(core: int) -> float:
+def _core_busy_s(core: int | None) -> float:
     """Seconds the core has been busy (anything but idle and iowait) since boot."""
+    if core is None:
+        return 0.0
     for line in Path("/proc/stat").read_text().splitlines():
         if line.startswith(f"cpu{core} "):
             v = [int(x) for x in line.split()[1:]]
@@ -365,7 +397,7 @@ def _core_busy_s(core: int) -> float:
     return 0.0
 
 
-def _cpu_s(pid: int, last: float | None) -> float | None:
+def _cpu_s(pid: int, last: float) -> float:
     """The CPU time [s] the process has used so far (the last reading if it is gone)."""
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
@@ -422,6 +454,7 @@ def _row(r: Run) -> list[str]:
         behind,
         "-" if r.preempted is None else str(r.preempted),
         "-" if r.cpu_pct is None else f"{r.cpu_pct:.0f}",
+        "-" if r.cpu_per_tick_us is None else f"{r.cpu_per_tick_us:.0f}",
         "-" if r.others_pct is None else f"{r.others_pct:.0f}",
         f"{r.wall_s:.0f}",
     ]
@@ -441,6 +474,7 @@ HEADER = [
     "sim falling behind",
     "preempted",
     "quadlink CPU [%]",
+    "CPU per tick [us]",
     "others on core [%]",
     "wall [s]",
 ]
@@ -513,6 +547,11 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--spacing", type=float, default=3.0, help="grid spacing of the followers [m]")
     ap.add_argument("--no-reference", action="store_true", help="skip the two 7-vehicle reference rows")
     ap.add_argument(
+        "--no-bisect",
+        action="store_true",
+        help="do not bisect between the largest size held and the next one (a few more flights)",
+    )
+    ap.add_argument(
         "--profile",
         type=int,
         metavar="N",
@@ -568,20 +607,35 @@ def main() -> None:
             if n not in skipped:
                 path = _write_fleet(tmp, n, args, args.personality)
                 cases.append(Case("real time", n, args.personality, path, sweep=True))
-        k = 0
-        for case in cases:
+        counter = iter(range(1, 1 << 30))
+
+        def fly_case(case: Case) -> Run:
             runs = []
             for _ in range(args.repeat):
-                k += 1
                 print(f"  flying {case.vehicles} vehicles ({case.personality}, {case.label}) ...", end=" ")
                 sys.stdout.flush()
-                run = fly(case, tmp / f"run{k}-{case.vehicles}", args.duration, pins)
+                run = fly(case, tmp / f"run{next(counter)}-{case.vehicles}", args.duration, pins)
                 runs.append(run)
                 print(
                     f"FAILED: {run.error}" if run.error else f"p99 {_ms(run.p99_ms)} ms, {run.wall_s:.0f} s"
                 )
             shown.append(_best(runs))
             all_p99.append([_ms(r.p99_ms) for r in runs])
+            return shown[-1]
+
+        for case in cases:
+            fly_case(case)
+        if not args.no_bisect:
+            # Between the largest size held and the next size that was not: halve the gap.
+            sweep = sorted((r for r in shown if r.sweep), key=lambda r: r.vehicles)
+            held_sizes = [r.vehicles for r in sweep if r.holds]
+            lo = max(held_sizes, default=0)
+            hi = min((r.vehicles for r in sweep if not r.holds and r.vehicles > lo), default=None)
+            while lo and hi is not None and hi - lo > max(2, lo // 10):
+                mid = (lo + hi) // 2
+                path = _write_fleet(tmp, mid, args, args.personality)
+                run = fly_case(Case("real time, bisection", mid, args.personality, path, sweep=True))
+                lo, hi = (mid, hi) if run.holds else (lo, mid)
         prof = Path(args.profile_out) if args.profile_out else tmp / "fly.prof"
         if args.profile:
             n = args.profile

@@ -10,7 +10,7 @@ Keys, every one optional::
     failsafe: {leader_lost: hold_then_land | hold | land, hold_s: 5, battery_min_pct: 20}
     sim:      embedded | none | {mode: embedded, personality: px4 | ardupilot, lockstep: true,
                speedup: 10, faults: "loss=0.1,delay=0.02", seed: 1, companion: rise,
-               lockstep_timeout_s: 1.0}
+               lockstep_timeout_s: 3.0}
     logging:  {dir: runs, signals: true, status_hz: 4}
 """
 
@@ -49,7 +49,7 @@ class SimConfig:
     faults: str = ""  # sitl_mock's --faults syntax
     seed: int = 1
     companion: str = "rise"
-    lockstep_timeout_s: float = 1.0
+    lockstep_timeout_s: float = 3.0  # generous: a busy machine must not break the lockstep
     noise_position_m: float = 0.0
     noise_attitude_rad: float = 0.0
 
@@ -154,7 +154,7 @@ def _sim(root: Node) -> SimConfig | None:
         faults=s.raw("faults", "") or "",
         seed=s.integer("seed", 1),
         companion=s.choice("companion", "rise", ("rise", "stock")),
-        lockstep_timeout_s=s.number("lockstep_timeout_s", 1.0, positive=True),
+        lockstep_timeout_s=s.number("lockstep_timeout_s", 3.0, positive=True),
         noise_position_m=s.number("noise_position_m", 0.0, minimum=0.0),
         noise_attitude_rad=s.number("noise_attitude_rad", 0.0, minimum=0.0),
     )

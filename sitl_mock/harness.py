@@ -31,9 +31,8 @@ def free_base_port(n: int, personality: str = "px4", host: str = "127.0.0.1") ->
         else:
             ports = [(socket.SOCK_DGRAM, base + i) for i in range(n)]
             ports += [(socket.SOCK_DGRAM, base + max(40, n) + i) for i in range(n)]
-            ports += [(socket.SOCK_DGRAM, base + 4030 + i) for i in range(n)] + [
-                (socket.SOCK_DGRAM, base + 10)
-            ]
+            gcs = base + 10 if n <= 10 else base + 2 * max(40, n)  # FleetConfig.gcs_port
+            ports += [(socket.SOCK_DGRAM, base + 4030 + i) for i in range(n)] + [(socket.SOCK_DGRAM, gcs)]
         if all(_free(kind, p, host) for kind, p in ports):
             return base
     raise RuntimeError("no free block of ports found")

@@ -104,6 +104,13 @@ class FleetConfig:
     seed: int = 1
     airframe: Airframe = field(default_factory=Airframe)
 
+    def gcs_port(self) -> int:
+        """Where every PX4 vehicle's ground-station link sends: P + 10 (PX4 SITL's 14550). With
+        more than 10 vehicles that is vehicle 10's offboard port (as on real PX4 SITL), so the
+        ground station moves past the listen range."""
+        base = self.base_port or 14540
+        return base + 10 if self.n <= 10 else base + 2 * max(40, self.n)
+
     def endpoint_ports(self, i: int) -> tuple[int, int]:
         """(vehicle listens, vehicle sends to) for PX4; (tcp port, 0) for ArduPilot."""
         if self.personality == "ardupilot":
@@ -159,11 +166,11 @@ class VehicleLink:
             base = cfg.base_port or 14540
             self.links = [
                 UdpLink((cfg.host, listen), (cfg.host, remote)),
-                UdpLink((cfg.host, base + 4030 + i), (cfg.host, base + 10)),
+                UdpLink((cfg.host, base + 4030 + i), (cfg.host, cfg.gcs_port())),
             ]
             self.endpoint = (
                 f"udp {cfg.host}:{self.links[0].local[1]} -> {cfg.host}:{remote} "
-                f"(ground station link {cfg.host}:{self.links[1].local[1]} -> {cfg.host}:{base + 10})"
+                f"(ground station link {cfg.host}:{self.links[1].local[1]} -> {cfg.host}:{cfg.gcs_port()})"
             )
         up, down = cfg.faults[i] if cfg.faults else (NONE, NONE)
         rng = np.random.default_rng([cfg.seed, i])

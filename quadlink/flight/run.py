@@ -77,6 +77,8 @@ class Flight(FlightIO):
         self._period_ms = 1000.0 / s.rates.outer_hz
         self._offboard: list[tuple[FlightVehicle, Any]] = []
         self._taking_off = False
+        self._ref_cache: dict[float, Any] = {}
+        self._offset_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         # Telemetry read -> setpoint sent, per tick [s] (the benchmarks' figure).
         self.tick_latency_s: deque[float] = deque(maxlen=200_000)
 
@@ -345,7 +347,7 @@ class Flight(FlightIO):
         horizon = (lag or 0.0) if s.flight.prediction else 0.0
         t_act = v.kin.t + horizon
         state = v.kin.predicted(t_act, v.schedule)
-        ref = s.reference(np.array([t_act]))
+        ref = self._ref(t_act)
         shift = self._ref_shift()
         if v.role == "leader":
             cmd = v.loop.leader_step(t_act, state, ref.pos[0] + shift, ref.vel[0], float(ref.yaw[0]))
@@ -353,7 +355,7 @@ class Flight(FlightIO):
             leader = self._leader_at(t_act)
             if leader is None:
                 return
-            d, dd = s.formation.offsets(np.array([t_act]))
+            d, dd = self._offsets(t_act)
             slot = self._slot(v)
             cmd = v.loop.follower_step(t_act, state, leader, d[0, slot], dd[0, slot], float(ref.yaw[0]))
         if not self._fenced(v):
@@ -365,6 +367,23 @@ class Flight(FlightIO):
             v.ticks += 1
             v.clamps += int(cmd.flags != 0)
             self._record(v, cmd, horizon, thrust)
+
+    def _ref(self, t: float) -> Any:
+        """The reference at mission time t, cached: a fleet's ticks share their stamps."""
+        hit = self._ref_cache.get(t)
+        if hit is None:
+            if len(self._ref_cache) > 64:
+                self._ref_cache.clear()
+            hit = self._ref_cache[t] = self.s.reference(np.array([t]))
+        return hit
+
+    def _offsets(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        hit = self._offset_cache.get(t)
+        if hit is None:
+            if len(self._offset_cache) > 64:
+                self._offset_cache.clear()
+            hit = self._offset_cache[t] = self.s.formation.offsets(np.array([t]))
+        return hit
 
     def _slot(self, v: FlightVehicle) -> int:
         return v.index - 1  # followers are in formation-slot order after the leader
@@ -378,12 +397,12 @@ class Flight(FlightIO):
         assert v.kin is not None
         k = v.kin
         if v.role == "leader":
-            ref = self.s.reference(np.array([k.t]))
+            ref = self._ref(k.t)
             err = ref.pos[0] + self._ref_shift() - k.pos
         else:
             lk = self._leader_at(k.t)
             assert lk is not None
-            d, _ = self.s.formation.offsets(np.array([k.t]))
+            d, _ = self._offsets(k.t)
             off = d[0, self._slot(v)]
             c, sn = math.cos(lk.yaw), math.sin(lk.yaw)
             err = lk.pos + np.array([c * off[0] - sn * off[1], sn * off[0] + c * off[1], off[2]]) - k.pos

@@ -8,15 +8,14 @@ against the embedded sitl_mock fleet (not lockstep, speed-up 1), and the largest
 
 The quadlink process is pinned to one core and the simulator (its child) to another, so
 that each has a core of its own. Two rows of 7 vehicles come first for reference: the
-shipped configs/formation.yaml (PX4, lockstep) and the PX4 personality in real time.
+shipped configs/formation.yaml (PX4, lockstep) and the other personality than the sweep's
+in real time.
 Followers sit on a square grid (``--spacing`` m) with the leader in the middle, in a static
 formation; no disturbances; the reference climbs slowly from the ground.
 
-The sweep uses the ArduPilot personality (TCP, a port every 10): with the PX4 personality
-vehicle 10's offboard port (base + 10) is the port every vehicle's ground-station link
-sends to (as PX4 SITL's 14540 + i and 14550), so an embedded PX4 fleet of more than 10
-vehicles cannot be flown; ``--personality px4`` skips those sizes. Over TCP nothing is
-dropped: a quadlink that falls behind reads a backlog of old telemetry.
+The sweep uses the PX4 personality (UDP: a quadlink that falls behind loses old telemetry);
+``--personality ardupilot`` flies it over TCP instead, where nothing is dropped and a
+quadlink that falls behind reads a backlog of old telemetry.
 
 After the sweep, the gap between the largest size held and the next size flown is halved
 until it is small (``--no-bisect`` skips this). A fleet is held when its flight completed,
@@ -58,7 +57,6 @@ TARGET_VEHICLES = 50
 MIN_RATE_FRACTION = 0.95  # of the 50 Hz ticks every vehicle must get for the fleet to be held
 OUTER_HZ = 50.0
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
-PX4_MAX_VEHICLES = 10  # vehicle 10's PX4 offboard port is the ground-station port (see above)
 RUN_TIMEOUT_EXTRA_S = 300.0  # preflight, landing, and a first run compiling the plant's kernels
 
 # The template of one benchmark flight; fleet_config() fills in the fleet and the rates.
@@ -226,7 +224,7 @@ raise SystemExit(code)
 
 # (file ending, function): the costs of one control tick and of the loop around it
 PROFILED = [
-    ("quadlink/flight/run.py", "_mission", "the mission loop (everything below is inside it or preflight)"),
+    ("quadlink/flight/run.py", "_mission", "the mission loop (the rows below: the whole process)"),
     ("quadlink/flight/io.py", "pump", "select + drain every link + Session.handle"),
     ("quadlink/mavlink/connection.py", "recv", "one link drained (pymavlink recv_msg loop)"),
     ("pymavlink/dialects/v20/ardupilotmega.py", "decode", "pymavlink: one message decoded"),
@@ -534,9 +532,9 @@ def parse_args() -> argparse.Namespace:
     )
     ap.add_argument(
         "--personality",
-        choices=("ardupilot", "px4"),
-        default="ardupilot",
-        help=f"the sweep's autopilot personality (px4: at most {PX4_MAX_VEHICLES} vehicles)",
+        choices=("px4", "ardupilot"),
+        default="px4",
+        help="the sweep's autopilot personality (px4: UDP links, ardupilot: TCP links)",
     )
     ap.add_argument(
         "--plant-hz",
@@ -596,17 +594,16 @@ def main() -> None:
 
     shown: list[Run] = []
     all_p99: list[list[str]] = []
-    skipped = [n for n in sizes if args.personality == "px4" and n > PX4_MAX_VEHICLES]
     with tempfile.TemporaryDirectory(prefix="bench_fly_") as tmp_name:
         tmp = Path(tmp_name)
         cases: list[Case] = []
         if not args.no_reference:
             cases.append(Case("configs/formation.yaml, lockstep", 7, "px4", SHIPPED))
-            cases.append(Case("real time", 7, "px4", _write_fleet(tmp, 7, args, "px4")))
+            other = "ardupilot" if args.personality == "px4" else "px4"
+            cases.append(Case("real time", 7, other, _write_fleet(tmp, 7, args, other)))
         for n in sizes:
-            if n not in skipped:
-                path = _write_fleet(tmp, n, args, args.personality)
-                cases.append(Case("real time", n, args.personality, path, sweep=True))
+            path = _write_fleet(tmp, n, args, args.personality)
+            cases.append(Case("real time", n, args.personality, path, sweep=True))
         counter = iter(range(1, 1 << 30))
 
         def fly_case(case: Case) -> Run:
@@ -661,8 +658,6 @@ def main() -> None:
                 print(
                     f"  {r.vehicles} vehicles ({r.personality}, {r.label}): {r.events} event(s) in the flight"
                 )
-        for n in skipped:
-            print(f"  {n} vehicles: skipped (an embedded PX4 fleet holds at most {PX4_MAX_VEHICLES})")
         busy = [r for r in shown if r.others_pct is not None and r.others_pct > 5.0]
         if busy:
             print(

@@ -44,6 +44,7 @@ COMPANION_PD = 1
 
 CRASH_SPEED = 3.0  # m/s: touching down faster than this is a crash
 VEL_KI = 2.0  # 1/s^2: POSITION mode's velocity integral gain
+GROUND_TILT_MAX = 0.8  # rad: the most a vehicle leans on its legs while taking off
 CRASH_TILT = 1.0  # rad: touching down tilted more than this is a crash
 
 
@@ -172,16 +173,24 @@ def _ground(s: FleetState, p: PlantParams) -> None:
             s.landed[i] = 0.0
             continue
         tilt = np.arccos(min(1.0, np.cos(s.x[i, 6]) * np.cos(s.x[i, 7])))
-        if s.landed[i] == 0.0 and (s.x[i, 5] < -CRASH_SPEED or tilt > CRASH_TILT):
+        taking_off = s.sp_thrust[i] > p.mass[i] * GRAVITY and (s.mode[i] == ATTITUDE or s.mode[i] == TORQUE)
+        if s.landed[i] == 0.0 and (s.x[i, 5] < -CRASH_SPEED or (tilt > CRASH_TILT and not taking_off)):
             s.crashed[i] = 1.0
         s.x[i, 2] = s.ground_z[i]
         s.x[i, 3] = 0.0
         s.x[i, 4] = 0.0
-        if s.sp_thrust[i] > p.mass[i] * GRAVITY and s.mode[i] in (ATTITUDE, TORQUE) and s.crashed[i] == 0.0:
+        if taking_off and s.crashed[i] == 0.0:
             # Taking off with a tilted setpoint: the ground holds the height (and friction
             # the place) while the attitude loop turns the vehicle; it leaves once the
             # thrust's vertical part lifts it. Levelling it at every touch would pin it down.
+            # The legs stop it at GROUND_TILT_MAX: beyond, it would tip over, not take off.
             s.x[i, 5] = max(s.x[i, 5], 0.0)
+            if tilt > GROUND_TILT_MAX:
+                k = GROUND_TILT_MAX / tilt
+                s.x[i, 6] *= k
+                s.x[i, 7] *= k
+                s.x[i, 9] = 0.0
+                s.x[i, 10] = 0.0
             s.landed[i] = 0.0
             continue
         for j in (5, 6, 7, 9, 10, 11):

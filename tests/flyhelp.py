@@ -18,7 +18,11 @@ def formation_config(tmp: Path, name: str = "flight", **edits: Any) -> Path:
     """configs/formation.yaml with top-level sections merged from edits ({"sim": {...}})."""
     cfg = yaml.safe_load(FORMATION.read_text(encoding="utf-8"))
     for key, value in edits.items():
-        if isinstance(value, dict) and isinstance(cfg.get(key), dict):
+        if (
+            isinstance(value, dict)
+            and isinstance(cfg.get(key), dict)
+            and key not in ("formation", "reference")
+        ):
             cfg[key] = {**cfg[key], **value}
         else:
             cfg[key] = value

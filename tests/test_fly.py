@@ -294,3 +294,39 @@ def test_a_vehicle_taken_over_is_released_not_fought(tmp_path: Path) -> None:
     ticks = [m.data[0] for m in msgs if m.get_type() == "DEBUG_FLOAT_ARRAY" and m.array_id == 1]
     assert ticks and max(ticks) <= ev[0]["t_s"] + 1e-6
     assert doc["vehicles"]["follower2"]["samples"] > doc["vehicles"]["follower1"]["samples"]
+
+
+HEXAGON_AT_0 = [[5.196, 3, 0], [5.196, -3, 0], [0, -6, 0], [-5.196, -3, 0], [-5.196, 3, 0], [0, 6, 0]]
+
+
+def test_geofence_in_flight_holds_the_vehicle_that_leaves_it(tmp_path: Path) -> None:
+    """A static hexagon whose desired positions stay inside a box 2.4 cm wider than them: the
+    10 s gust (+x, +y) pushes follower1 and follower2 out, and they are held, not chased."""
+    cfg = formation_config(
+        tmp_path,
+        formation={"kind": "static", "offsets_m": HEXAGON_AT_0},
+        limits={"geofence_enu_m": {"min": [-30, -30, -1], "max": [5.22, 30, 30]}},
+    )
+    code, doc = fly(cfg, tmp_path / "run", duration=12)
+    assert code == 1
+    fenced = {e["vehicle"] for e in doc["events"] if "outside the geofence" in e["what"]}
+    assert fenced and fenced <= {"follower1", "follower2"}
+    t_fenced = min(e["t_s"] for e in doc["events"] if "outside the geofence" in e["what"])
+    assert 9.5 < t_fenced < 11.0
+    msgs = _read_tlog(tmp_path / "run" / "flight.tlog")
+    for name in fenced:
+        sysid = 1 + int(name[-1])
+        texts = [m.text for m in msgs if m.get_type() == "STATUSTEXT" and m.get_srcSystem() == sysid]
+        assert "Mode AUTO.LOITER" in texts
+
+
+def test_separation_in_flight_holds_the_formation(tmp_path: Path) -> None:
+    """follower1 1.02 m behind the leader (the minimum is 1 m): the gust pushes it towards the
+    leader, and the whole formation holds before they touch."""
+    cfg = formation_config(
+        tmp_path, formation={"kind": "static", "offsets_m": [[-1.02, 0, 0], *HEXAGON_AT_0[1:]]}
+    )
+    code, doc = fly(cfg, tmp_path / "run", duration=14)
+    assert code == 1 and not doc["completed"]
+    sep = [e for e in doc["events"] if "apart (minimum 1 m): formation holds" in e["what"]]
+    assert sep and "leader and follower1" in sep[0]["what"] and 9.5 < sep[0]["t_s"] < 11.0

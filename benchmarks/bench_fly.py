@@ -8,10 +8,9 @@ against the embedded sitl_mock fleet (not lockstep, speed-up 1), and the largest
 
 The quadlink process is pinned to one core and the simulator (its child) to another, so
 that each has a core of its own. Two rows of 7 vehicles come first for reference: the
-shipped configs/formation.yaml (PX4, lockstep) and the other personality than the sweep's
-in real time.
-Followers sit on a square grid (``--spacing`` m) with the leader in the middle, in a static
-formation; no disturbances; the reference climbs slowly from the ground.
+shipped configs/formation.yaml (PX4, lockstep) and, in real time, the personality that the
+sweep does not use. Followers sit on a square grid (``--spacing`` m) with the leader in the
+middle, in a static formation; no disturbances; the reference climbs slowly from the ground.
 
 The sweep uses the PX4 personality (UDP: a quadlink that falls behind loses old telemetry);
 ``--personality ardupilot`` flies it over TCP instead, where nothing is dropped and a

@@ -1,10 +1,10 @@
 """The flight log: a standard ``.tlog`` (each MAVLink packet preceded by the 8-byte big-endian
 microsecond wall-clock time it was sent or received), written record by record.
 
-Every record is flushed to the operating system as it is written, so a run that is killed
-(kill -9, a crash, a power cut of the process) leaves a log that is readable up to its last
-whole record. Writing never raises into the control loop: a full disk is reported once and
-the loop keeps flying.
+Every record reaches the operating system as it is written (or, in the flight loop, at the
+end of the loop's pass, a few milliseconds later), so a run that is killed (kill -9, a
+crash) leaves a log that is readable up to its last whole record. Writing never raises into
+the control loop: a full disk is reported once and the loop keeps flying.
 """
 
 from __future__ import annotations
@@ -28,24 +28,40 @@ class TlogWriter:
         self.records = 0
         self.bytes = 0
         self._failed = False
+        self._pending = bytearray()
+        self._held = False
 
     def write(self, packet: bytes | bytearray, t_unix_s: float | None = None) -> None:
+        """Append one record; with ``hold()`` in effect it waits for ``flush()``."""
         if self._file is None:
             return
         usec = int((time.time() if t_unix_s is None else t_unix_s) * 1e6)
-        record = _STAMP.pack(usec) + bytes(packet)
+        self._pending += _STAMP.pack(usec)
+        self._pending += packet
+        self.records += 1
+        self.bytes += 8 + len(packet)
+        if not self._held:
+            self.flush()
+
+    def hold(self) -> None:
+        """Gather records until the next ``flush()``: the flight loop flushes once per pass
+        of its loop (every few milliseconds), one write(2) instead of one per record."""
+        self._held = True
+
+    def flush(self) -> None:
+        if self._file is None or not self._pending:
+            return
         try:
-            self._file.write(record)  # unbuffered: one write(2) per record
+            self._file.write(self._pending)  # unbuffered file: straight to the OS
         except OSError as exc:
             if not self._failed:
                 self._failed = True
                 print(f"quadlink: warning: cannot write the flight log {self.path}: {exc}", file=sys.stderr)
-            return
-        self.records += 1
-        self.bytes += len(record)
+        self._pending.clear()
 
     def close(self) -> None:
         if self._file is not None:
+            self.flush()
             try:
                 self._file.close()
             finally:

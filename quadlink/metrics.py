@@ -53,6 +53,8 @@ def event_metrics(
     so the next disturbance's rise is not read as the previous one failing to settle.
     """
     out: list[dict[str, Any]] = []
+    if not events:
+        return out  # a flight with no disturbances (any real one) has no events
     ends = [*[e - (leads[k] if leads else 0.0) for k, e in enumerate(events)][1:], math.inf]
     norm = np.linalg.norm(err, axis=1)
     for t0, t1 in zip(events, ends, strict=True):

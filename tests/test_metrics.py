@@ -47,3 +47,13 @@ def test_vehicle_metrics_shape() -> None:
     assert m["max_tilt_rad"] == pytest.approx(0.1)
     assert set(m["events"][0]) == {"t_s", "peak_abs_m", "peak_norm_m", "settle_s"}
     assert set(m["att_events"][0]) == {"t_s", "peak_abs_rad", "peak_norm_rad", "settle_s"}
+
+
+def test_no_events_no_event_metrics() -> None:
+    from quadlink.metrics import event_metrics, vehicle_metrics
+
+    t = np.linspace(0.0, 10.0, 101)
+    err = np.zeros((101, 3))
+    assert event_metrics(t, err, [], 0.01) == []
+    m = vehicle_metrics(t, err, "leader", [], steady_window_s=5.0, settle_threshold_m=0.01)
+    assert m["events"] == [] and m["steady_mean_norm_m"] == 0.0

@@ -23,6 +23,7 @@ class FlightIO:
     def __init__(self, vehicles: list[FlightVehicle], tlog: TlogWriter, log: Log) -> None:
         self.vehicles = vehicles
         self.tlog = tlog
+        tlog.hold()
         self.log = log
         # Our own messages for the log only (never sent): signals, events, the vehicle table.
         self._log_encoder = LogEncoder(SOURCE_SYSTEM, SOURCE_COMPONENT)
@@ -37,6 +38,7 @@ class FlightIO:
 
     def pump(self, timeout_s: float) -> int:
         """Wait up to timeout_s for traffic, then drain every link; returns messages read."""
+        self.tlog.flush()  # what the last pass logged reaches the OS before we wait
         fds = {v.session.link.fileno(): v for v in self.vehicles}
         try:
             readable, _, _ = select.select(list(fds), [], [], max(0.0, timeout_s))

@@ -9,7 +9,6 @@ vehicle's measured loop delay to when the setpoint will act.
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
 from collections import deque
@@ -77,6 +76,7 @@ class Flight(FlightIO):
         self._period_ms = 1000.0 / s.rates.outer_hz
         self._offboard: list[tuple[FlightVehicle, Any]] = []
         self._taking_off = False
+        self._next_watch_t = -math.inf
         self._ref_cache: dict[float, Any] = {}
         self._offset_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         # Telemetry read -> setpoint sent, per tick [s] (the benchmarks' figure).
@@ -437,8 +437,11 @@ class Flight(FlightIO):
     # ------------------------------------------------------------------ failsafes
     def _watch(self) -> None:
         now = self._mission_now()
-        if now is None:
+        # Once per control period of mission time: the checks read telemetry, and nothing
+        # new has arrived between two passes of the same period.
+        if now is None or now < self._next_watch_t:
             return
+        self._next_watch_t = now + 0.5 / self.s.rates.outer_hz
         f = self.s.flight
         for v in self.vehicles:
             self._watch_link(v, now, f.telemetry_timeout_s)
@@ -514,19 +517,23 @@ class Flight(FlightIO):
                 )
 
     def _watch_separation(self) -> None:
-        pos = [(v, v.kin.pos) for v in self.vehicles if v.kin is not None and v.state != LOST]
+        seen = [v for v in self.vehicles if v.kin is not None and v.state != LOST]
+        if len(seen) < 2:
+            return
+        pos = np.array([v.kin.pos for v in seen if v.kin is not None])
+        gaps = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
+        gaps[np.diag_indices(len(seen))] = np.inf
         limit = self.s.limits.min_separation_m
-        for (a, pa), (b, pb) in itertools.combinations(pos, 2):
-            gap = float(np.linalg.norm(pa - pb))
-            if gap < limit:
-                for v in self.vehicles:
-                    if v.state == FLYING:
-                        self._hold(v)
-                self._event(
-                    a, f"{a.name} and {b.name} {gap:.2f} m apart (minimum {limit:g} m): formation holds"
-                )
-                self.mission_end_reason = "separation"
-                return
+        i, j = np.unravel_index(int(np.argmin(gaps)), gaps.shape)
+        gap = float(gaps[i, j])
+        if gap >= limit:
+            return
+        a, b = seen[min(i, j)], seen[max(i, j)]
+        for v in self.vehicles:
+            if v.state == FLYING:
+                self._hold(v)
+        self._event(a, f"{a.name} and {b.name} {gap:.2f} m apart (minimum {limit:g} m): formation holds")
+        self.mission_end_reason = "separation"
 
     def _fenced(self, v: FlightVehicle) -> bool:
         lo, hi = self.s.limits.geofence_min_enu_m, self.s.limits.geofence_max_enu_m

@@ -7,6 +7,7 @@ URLs as pymavlink and the PX4/ArduPilot tools write them: ``udpin:HOST:PORT`` (l
 from __future__ import annotations
 
 import contextlib
+import socket
 import time
 from collections.abc import Callable
 from typing import Any
@@ -60,22 +61,50 @@ class Link:
 
     def recv(self, limit: int = 10_000) -> list[Any]:
         """Every message that has arrived, oldest first, without blocking."""
-        out = []
+        port = getattr(self.conn, "port", None)
+        if not isinstance(port, socket.socket):
+            return self._recv_slow(limit)  # serial and the like: pymavlink's own reader
+        out: list[Any] = []
+        udp = port.type == socket.SOCK_DGRAM
+        for _ in range(limit):
+            try:
+                data, addr = port.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                break  # a UDP peer that went away (ICMP refused) or a reset TCP link
+            if not data:
+                break  # TCP: the vehicle closed the link
+            if udp and getattr(self.conn, "udp_server", False):
+                # As pymavlink's own recv does: replies go to whoever spoke to us.
+                self.conn.clients.add(addr)
+                self.conn.clients_last_alive[addr] = time.time()
+            # Decoding here, not through mavutil's recv_msg, skips its per-message
+            # bookkeeping (a third of the flight loop's time at 50 vehicles).
+            for m in self.conn.mav.parse_buffer(data) or ():
+                self._took(m, out)
+        return out
+
+    def _recv_slow(self, limit: int) -> list[Any]:
+        out: list[Any] = []
         for _ in range(limit):
             try:
                 m = self.conn.recv_msg()
             except (OSError, ConnectionError):
-                break  # a UDP peer that went away (ICMP refused) or a closed TCP link
+                break
             if m is None:
                 break
-            if m.get_type() == "BAD_DATA":
-                self.bad += 1
-                continue
-            self.received += 1
-            if self.tlog is not None:
-                self.tlog.write(m.get_msgbuf())
-            out.append(m)
+            self._took(m, out)
         return out
+
+    def _took(self, m: Any, out: list[Any]) -> None:
+        if m.get_type() == "BAD_DATA":
+            self.bad += 1
+            return
+        self.received += 1
+        if self.tlog is not None:
+            self.tlog.write(m.get_msgbuf())
+        out.append(m)
 
     def send(self, msg: Any) -> None:
         try:

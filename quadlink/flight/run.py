@@ -77,6 +77,7 @@ class Flight(FlightIO):
         self._offboard: list[tuple[FlightVehicle, Any]] = []
         self._taking_off = False
         self._next_watch_t = -math.inf
+        self._to_record: list[tuple[FlightVehicle, Any, float, float, int]] = []
         self._ref_cache: dict[float, Any] = {}
         self._offset_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         # Telemetry read -> setpoint sent, per tick [s] (the benchmarks' figure).
@@ -253,6 +254,11 @@ class Flight(FlightIO):
             v.session.new_position = False
             v.pending_since = None
             self._on_telemetry(v)
+        # Errors and signals are logged after every setpoint of the pass has gone out: the
+        # logging is not on any vehicle's telemetry-to-setpoint path.
+        for args in self._to_record:
+            self._record(*args)
+        self._to_record.clear()
         if self.phase == MISSION:
             self._watch()
         self.status.maybe_draw()
@@ -366,7 +372,7 @@ class Flight(FlightIO):
             v.schedule.append((t_act, cmd.accel))
             v.ticks += 1
             v.clamps += int(cmd.flags != 0)
-            self._record(v, cmd, horizon, thrust)
+            self._to_record.append((v, cmd, horizon, thrust, v.session.telemetry.position.stamp_ms))  # type: ignore[union-attr]
 
     def _ref(self, t: float) -> Any:
         """The reference at mission time t, cached: a fleet's ticks share their stamps."""
@@ -392,7 +398,7 @@ class Flight(FlightIO):
         k = self.leader.kin
         return None if k is None else k.predicted(t, self.leader.schedule)
 
-    def _record(self, v: FlightVehicle, cmd: Any, horizon: float, thrust: float) -> None:
+    def _record(self, v: FlightVehicle, cmd: Any, horizon: float, thrust: float, stamp_ms: int) -> None:
         """The error at the telemetry's own time from reported states, and the signals."""
         assert v.kin is not None
         k = v.kin
@@ -426,7 +432,7 @@ class Flight(FlightIO):
                     k.pos,
                 ]
             )
-            self.log_message(codec.signals(v.index, v.session.telemetry.position.stamp_ms, values))  # type: ignore[union-attr]
+            self.log_message(codec.signals(v.index, stamp_ms, values))
 
     def _maybe_timesync(self, v: FlightVehicle, stamp_ms: int) -> None:
         due = self._next_timesync.get(v.index, -math.inf)

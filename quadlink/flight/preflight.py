@@ -62,7 +62,7 @@ def setup_streams(io: FlightIO, telemetry_hz: float, timeout_s: float) -> None:
     streams = [
         (mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, telemetry_hz, True),
         (mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, telemetry_hz, True),
-        (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 5.0, False),
+        (mav.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 1.0, False),  # for the log; origins use HOME_POSITION
         (mav.MAVLINK_MSG_ID_SYS_STATUS, 1.0, False),
         (mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2.0, False),
     ]

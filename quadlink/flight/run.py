@@ -77,6 +77,7 @@ class Flight(FlightIO):
         self._offboard: list[tuple[FlightVehicle, Any]] = []
         self._taking_off = False
         self._next_watch_t = -math.inf
+        self._leader_cache: tuple[tuple[float, float], Kinematics] | None = None
         self._to_record: list[tuple[FlightVehicle, Any, float, float, int]] = []
         self._ref_cache: dict[float, Any] = {}
         self._offset_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
@@ -395,8 +396,14 @@ class Flight(FlightIO):
         return v.index - 1  # followers are in formation-slot order after the leader
 
     def _leader_at(self, t: float) -> Kinematics | None:
+        """The leader predicted to t; the followers of one stamp share it."""
         k = self.leader.kin
-        return None if k is None else k.predicted(t, self.leader.schedule)
+        if k is None:
+            return None
+        key = (k.t, t)
+        if self._leader_cache is None or self._leader_cache[0] != key:
+            self._leader_cache = (key, k.predicted(t, self.leader.schedule))
+        return self._leader_cache[1]
 
     def _record(self, v: FlightVehicle, cmd: Any, horizon: float, thrust: float, stamp_ms: int) -> None:
         """The error at the telemetry's own time from reported states, and the signals."""

@@ -79,7 +79,6 @@ class Telemetry:
     battery_remaining: int | None = None  # %, -1 or None: not reported
     battery_voltage_v: float | None = None
     landed_state: int | None = None
-    arrivals: dict[str, deque[float]] = field(default_factory=dict)  # wall times per type
     position_stamps: deque[int] = field(default_factory=lambda: deque(maxlen=64))
 
     def position_rate_hz(self) -> float:
@@ -88,12 +87,6 @@ class Telemetry:
         if len(s) < 5 or s[-1] <= s[0]:
             return 0.0
         return (len(s) - 1) * 1000.0 / (s[-1] - s[0])
-
-    def rate_hz(self, kind: str) -> float:
-        times = self.arrivals.get(kind)
-        if times is None or len(times) < 3 or times[-1] <= times[0]:
-            return 0.0
-        return (len(times) - 1) / (times[-1] - times[0])
 
 
 class Session:
@@ -161,8 +154,6 @@ class Session:
             return
         if self.heartbeat is None or src != self.heartbeat.sysid:
             return
-        times = self.telemetry.arrivals.setdefault(kind, deque(maxlen=32))
-        times.append(wall)
         handler = _HANDLERS.get(kind)
         if handler is not None:
             handler(self, m, wall)

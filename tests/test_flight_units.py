@@ -154,3 +154,28 @@ def test_formation_geometry_checks(tmp_path: Path) -> None:
     s = load_scenario(formation_config(tmp_path, limits={"min_separation_m": 7.0}))
     sep = next(c for c in formation_checks(s) if c.name == "formation: separation")
     assert not sep.ok and "6.00 m" in sep.detail
+
+
+def test_batched_followers_equal_one_by_one() -> None:
+    from quadlink.control.gains import PAPER
+    from quadlink.control.leader import Limits
+    from quadlink.flight.control import FollowerTick, OuterLoop, followers_step
+
+    rng = np.random.default_rng(3)
+
+    def loops() -> list[OuterLoop]:
+        return [OuterLoop("follower", PAPER, Limits(0.78, 0.6, 12.0 + i), 6.4) for i in range(3)]
+
+    a, b = loops(), loops()
+    for step in range(5):
+        ticks = []
+        for i in range(3):
+            t = 0.02 * step + 0.004 * i  # each vehicle on its own clock
+            st = Kinematics(t, rng.normal(size=3), rng.normal(size=3), 0.1, 0.0, np.zeros(3))
+            ld = Kinematics(t, rng.normal(size=3), rng.normal(size=3), 0.3, 0.05, np.zeros(3))
+            ticks.append((t, st, ld, rng.normal(size=3), rng.normal(size=3), 0.2))
+        one = [loop.follower_step(*tk) for loop, tk in zip(a, ticks, strict=True)]
+        many = followers_step([FollowerTick(loop, *tk) for loop, tk in zip(b, ticks, strict=True)])
+        for x, y in zip(one, many, strict=True):
+            assert np.allclose(x.eta_d, y.eta_d) and np.isclose(x.thrust_n, y.thrust_n) and x.flags == y.flags
+            assert np.allclose(x.integral, y.integral)

@@ -68,7 +68,7 @@ def follower_ismc_outer(
     e_dot: Array,
     yaw_d: Array,
     hover_thrust_n: Array,
-    dt: float,
+    dt: float | Array,  # [s]: one for every row, or (n, 1), one each
     mu: Array,
     k: Array,
     c: Array,

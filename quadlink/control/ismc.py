@@ -42,7 +42,7 @@ def ismc_step(
     p_hat: Array,
     e: Array,
     e_dot: Array,
-    dt: float,
+    dt: float | Array,  # [s]: one for every row, or (n, 1), one each
     mu: Array,
     k: Array,
     c: Array,

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..control.constants import GRAVITY
-from ..control.follower import FollowerIsmc, formation_error
+from ..control.follower import FollowerIsmc, follower_ismc_outer, formation_error
 from ..control.gains import GainSet
 from ..control.leader import LeaderRise, Limits
 from ..frames import rot_of_euler
@@ -138,6 +138,8 @@ class OuterLoop:
     def __init__(self, role: str, gains: GainSet, limits: Limits, hover_thrust_n: float) -> None:
         self.role = role
         self.hover_thrust_n = hover_thrust_n
+        self.limits = limits
+        self.gains = gains
         self.leader = LeaderRise(gains.position, limits) if role == "leader" else None
         self.follower = (
             FollowerIsmc(gains.formation, limits, np.array([hover_thrust_n])) if role != "leader" else None
@@ -153,6 +155,10 @@ class OuterLoop:
             self.leader_step(0.0, still, z, z, 0.0)
         else:
             self.follower_step(0.0, still, still, z, z, 0.0)
+            self.reset()
+            twin = OuterLoop(self.role, self.gains, self.limits, self.hover_thrust_n)
+            # the batched path's kernels too (other array shapes)
+            followers_step([FollowerTick(loop, 0.0, still, still, z, z, 0.0) for loop in (self, twin)])
         self.reset()
 
     def reset(self) -> None:
@@ -209,3 +215,66 @@ class OuterLoop:
             residual=law.residual[0].copy(),  # type: ignore[union-attr]
             v=v.copy(),
         )
+
+
+@dataclass
+class FollowerTick:
+    """One follower's tick, waiting to be stepped with the others of its pass."""
+
+    loop: OuterLoop
+    t: float
+    state: Kinematics
+    leader: Kinematics
+    offset: Array
+    offset_rate: Array
+    yaw_d: float
+
+
+def followers_step(ticks: Sequence[FollowerTick]) -> list[Command]:
+    """The ISMC of every follower of one pass in one kernel call (a fleet's telemetry arrives
+    in bursts: one call for the burst instead of one per vehicle). Each vehicle keeps its own
+    state and clock; rows are gathered, stepped and scattered back."""
+    if len(ticks) == 1:
+        k = ticks[0]
+        return [k.loop.follower_step(k.t, k.state, k.leader, k.offset, k.offset_rate, k.yaw_d)]
+    laws = [k.loop.follower for k in ticks]
+    assert all(law is not None for law in laws)
+    n = len(ticks)
+    g = laws[0].gains  # type: ignore[union-attr]
+    p_hat = np.vstack([law.p_hat for law in laws])  # type: ignore[union-attr]
+    residual = np.vstack([law.residual for law in laws])  # type: ignore[union-attr]
+    dt = np.array([[law.clock.step(k.loop._clock(k.t)) or 0.0] for law, k in zip(laws, ticks, strict=True)])  # type: ignore[union-attr]
+    e, e_dot = formation_error(
+        np.array([k.leader.pos for k in ticks]),
+        np.array([k.leader.vel for k in ticks]),
+        np.array([k.leader.yaw for k in ticks]),
+        np.array([k.leader.yaw_rate for k in ticks]),
+        np.array([k.offset for k in ticks]),
+        np.array([k.offset_rate for k in ticks]),
+        np.array([k.state.pos for k in ticks]),
+        np.array([k.state.vel for k in ticks]),
+    )
+    lim = [law.limits for law in laws]  # type: ignore[union-attr]
+    eta_d, u, _a, v, flags = follower_ismc_outer(
+        p_hat,
+        residual,
+        e,
+        e_dot,
+        np.array([k.yaw_d for k in ticks]),
+        np.array([k.loop.hover_thrust_n for k in ticks]),
+        dt,
+        g.mu,
+        g.k,
+        g.c,
+        g.eps,
+        lim[0].tilt_max,
+        np.array([x.thrust_min for x in lim]),
+        np.array([x.thrust_max for x in lim]),
+    )
+    out = []
+    for i in range(n):
+        law = laws[i]
+        law.p_hat[0] = p_hat[i]  # type: ignore[union-attr]
+        law.residual[0] = residual[i]  # type: ignore[union-attr]
+        out.append(ticks[i].loop._command(eta_d[i], float(u[i]), int(flags[i]), e[i], e_dot[i], v[i]))
+    return out

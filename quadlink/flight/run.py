@@ -25,7 +25,7 @@ from ..mavlink import codec, mav
 from ..mavlink.connection import Link
 from ..mavlink.session import PX4, Session
 from . import preflight
-from .control import Kinematics, OuterLoop
+from .control import FollowerTick, Kinematics, OuterLoop, followers_step
 from .io import FlightIO, Log
 from .record import Track, metrics_document
 from .status import StatusView
@@ -79,6 +79,7 @@ class Flight(FlightIO):
         self._next_watch_t = -math.inf
         self._leader_cache: tuple[tuple[float, float], Kinematics] | None = None
         self._to_record: list[tuple[FlightVehicle, Any, float, float, int]] = []
+        self._follower_batch: list[tuple[FlightVehicle, int, float, FollowerTick]] = []
         self._ref_cache: dict[float, Any] = {}
         self._offset_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         # Telemetry read -> setpoint sent, per tick [s] (the benchmarks' figure).
@@ -255,6 +256,7 @@ class Flight(FlightIO):
             v.session.new_position = False
             v.pending_since = None
             self._on_telemetry(v)
+        self._step_followers()
         # Errors and signals are logged after every setpoint of the pass has gone out: the
         # logging is not on any vehicle's telemetry-to-setpoint path.
         for args in self._to_record:
@@ -346,7 +348,8 @@ class Flight(FlightIO):
         v.stream_last_ms = stamp_ms
 
     def _control_tick(self, v: FlightVehicle, stamp_ms: int) -> None:
-        assert v.kin is not None and v.loop is not None and v.profile is not None
+        """The leader steps now; a follower joins the pass's batch (``_step_followers``)."""
+        assert v.kin is not None and v.loop is not None
         s = self.s
         lag = v.session.lag_s
         if lag is not None:
@@ -355,25 +358,40 @@ class Flight(FlightIO):
         t_act = v.kin.t + horizon
         state = v.kin.predicted(t_act, v.schedule)
         ref = self._ref(t_act)
-        shift = self._ref_shift()
         if v.role == "leader":
-            cmd = v.loop.leader_step(t_act, state, ref.pos[0] + shift, ref.vel[0], float(ref.yaw[0]))
-        else:
-            leader = self._leader_at(t_act)
-            if leader is None:
-                return
-            d, dd = self._offsets(t_act)
-            slot = self._slot(v)
-            cmd = v.loop.follower_step(t_act, state, leader, d[0, slot], dd[0, slot], float(ref.yaw[0]))
-        if not self._fenced(v):
-            thrust = v.profile.normalized(cmd.thrust_n)
-            v.session.link.send(codec.attitude_target(v.session.sysid, stamp_ms, cmd.eta_d, thrust))
-            self.tick_latency_s.append(time.monotonic() - v.session.telemetry.position_wall)
-            v.last_command, v.last_thrust_norm = cmd, thrust
-            v.schedule.append((t_act, cmd.accel))
-            v.ticks += 1
-            v.clamps += int(cmd.flags != 0)
-            self._to_record.append((v, cmd, horizon, thrust, v.session.telemetry.position.stamp_ms))  # type: ignore[union-attr]
+            pos_d = ref.pos[0] + self._ref_shift()
+            cmd = v.loop.leader_step(t_act, state, pos_d, ref.vel[0], float(ref.yaw[0]))
+            self._finish_tick(v, stamp_ms, t_act, horizon, cmd)
+            return
+        leader = self._leader_at(t_act)
+        if leader is None:
+            return
+        d, dd = self._offsets(t_act)
+        slot = self._slot(v)
+        tick = FollowerTick(v.loop, t_act, state, leader, d[0, slot], dd[0, slot], float(ref.yaw[0]))
+        self._follower_batch.append((v, stamp_ms, horizon, tick))
+
+    def _step_followers(self) -> None:
+        if not self._follower_batch:
+            return
+        batch, self._follower_batch = self._follower_batch, []
+        for (v, stamp_ms, horizon, tick), cmd in zip(
+            batch, followers_step([b[3] for b in batch]), strict=True
+        ):
+            self._finish_tick(v, stamp_ms, tick.t, horizon, cmd)
+
+    def _finish_tick(self, v: FlightVehicle, stamp_ms: int, t_act: float, horizon: float, cmd: Any) -> None:
+        assert v.profile is not None
+        if self._fenced(v):
+            return
+        thrust = v.profile.normalized(cmd.thrust_n)
+        v.session.link.send(codec.attitude_target(v.session.sysid, stamp_ms, cmd.eta_d, thrust))
+        self.tick_latency_s.append(time.monotonic() - v.session.telemetry.position_wall)
+        v.last_command, v.last_thrust_norm = cmd, thrust
+        v.schedule.append((t_act, cmd.accel))
+        v.ticks += 1
+        v.clamps += int(cmd.flags != 0)
+        self._to_record.append((v, cmd, horizon, thrust, stamp_ms))
 
     def _ref(self, t: float) -> Any:
         """The reference at mission time t, cached: a fleet's ticks share their stamps."""

@@ -81,8 +81,28 @@ class Link:
                 self.conn.clients_last_alive[addr] = time.time()
             # Decoding here, not through mavutil's recv_msg, skips its per-message
             # bookkeeping (a third of the flight loop's time at 50 vehicles).
-            for m in self.conn.mav.parse_buffer(data) or ():
+            for m in (self._datagram(data) if udp else None) or self.conn.mav.parse_buffer(data) or ():
                 self._took(m, out)
+        return out
+
+    def _datagram(self, data: bytes) -> list[Any] | None:
+        """A UDP datagram of whole unsigned packets, decoded packet by packet without
+        pymavlink's byte-at-a-time parser (two thirds of its cost); None when the datagram is
+        anything else (signed, truncated, MAVLink 1), for the full parser."""
+        out: list[Any] = []
+        mav = self.conn.mav
+        i, n = 0, len(data)
+        while i < n:
+            if data[i] != 0xFD or i + 12 > n or data[i + 2] & 0x01:  # not v2, short, or signed
+                return None
+            end = i + 12 + data[i + 1]
+            if end > n:
+                return None
+            try:
+                out.append(mav.decode(bytearray(data[i:end])))
+            except Exception:
+                return None  # bad CRC, unknown id: the full parser counts it as BAD_DATA
+            i = end
         return out
 
     def _recv_slow(self, limit: int) -> list[Any]:

@@ -330,3 +330,20 @@ def test_separation_in_flight_holds_the_formation(tmp_path: Path) -> None:
     assert code == 1 and not doc["completed"]
     sep = [e for e in doc["events"] if "apart (minimum 1 m): formation holds" in e["what"]]
     assert sep and "leader and follower1" in sep[0]["what"] and 9.5 < sep[0]["t_s"] < 11.0
+
+
+def test_a_short_dropout_resumes_with_integrators_reset(tmp_path: Path) -> None:
+    """follower2's link drops for 0.7 s: long enough to be marked lost (0.5 s), short of PX4's
+    COM_OF_LOSS_T (1 s). It is still in OFFBOARD when it comes back: it resumes, from zero."""
+    cfg = formation_config(tmp_path, sim={"faults": "@2:cut=20-20.7"})
+    code, doc = fly(cfg, tmp_path / "run", duration=30)
+    assert code == 1 and doc["completed"]  # the loss is reported
+    what = [e["what"] for e in doc["events"] if e["vehicle"] == "follower2"]
+    assert what[0].startswith("lost") and "still in OFFBOARD: resumed (integrators reset)" in what[1], what
+    msgs = _read_tlog(tmp_path / "run" / "flight.tlog")
+    sig = [(m.data[0], m.data[7:10]) for m in msgs if m.get_type() == "DEBUG_FLOAT_ARRAY" and m.array_id == 2]
+    after = [(t, p_hat) for t, p_hat in sig if t > 20.7]
+    assert after and max(t for t, _ in sig) > 29.0  # it flew on to the end
+    before = max(abs(x) for t, p_hat in sig if 15.0 < t < 20.0 for x in p_hat)
+    assert max(abs(x) for x in after[0][1]) < before  # the ISMC adaptive term started again
+    assert doc["vehicles"]["follower2"]["steady_mean_norm_m"] < 0.02

@@ -493,6 +493,9 @@ class Flight(FlightIO):
             hb = v.session.heartbeat
             if v.back_wall is None:
                 v.back_wall = time.monotonic()
+                # Ask for one now rather than wait up to a second for the next: a short
+                # dropout can still be resumed before the autopilot's own loss timeout.
+                v.session.request_message(mav.MAVLINK_MSG_ID_HEARTBEAT)
             if hb is None or hb.wall <= v.back_wall:
                 return
             v.back_wall = None

@@ -30,6 +30,12 @@ def ned_to_enu(v_ned: Array) -> Array:
     return v[..., [1, 0, 2]] * np.array([1.0, 1.0, -1.0])
 
 
+def ned_xyz_to_enu(x: float, y: float, z: float) -> Array:
+    """NED components -> an ENU vector (3,): the fast form of ``ned_to_enu`` for the three
+    fields of a MAVLink message (the array form costs more than the rest of a tick)."""
+    return np.array([y, x, -z], dtype=np.float64)
+
+
 def enu_to_ned(v_enu: Array) -> Array:
     """A world vector (..., 3) from ENU to NED (the swap is its own inverse)."""
     return ned_to_enu(v_enu)
@@ -149,6 +155,7 @@ __all__ = [
     "frd_to_flu",
     "geodetic_to_enu",
     "ned_to_enu",
+    "ned_xyz_to_enu",
     "q_ned_frd_of_euler_enu_flu",
     "quat_of_euler",
     "rot_of_euler",

@@ -77,10 +77,29 @@ def test_only_the_mavlink_package_touches_pymavlink() -> None:
 
 
 def test_frames_change_only_in_quadlink_frames() -> None:
-    """No module but frames (and the codec's hand-inlined NED->ENU swap) builds rotations."""
+    """The idioms of a hand-made frame change (the x/y swap with z flipped, the quarter-turn of
+    yaw, the FRD sign flips) appear in quadlink/frames.py and nowhere else in quadlink."""
+    import re
+
+    idioms = [
+        re.compile(r"\[\s*1\s*,\s*0\s*,\s*2\s*\]"),  # index swap x <-> y
+        re.compile(r"\b(\w+)\.v?y\s*,\s*\1\.v?x\s*,\s*-\s*\1\.v?z"),  # m.y, m.x, -m.z
+        re.compile(r"pi\s*/\s*2(\.0)?\s*-\s*\w*yaw"),  # yaw_enu = pi/2 - yaw_ned
+        re.compile(r"diag\(\s*\[\s*1(\.0)?\s*,\s*-1"),  # FLU <-> FRD matrix
+    ]
     for mod in _modules("quadlink"):
-        if mod in ("quadlink/frames.py", "quadlink/mavlink/codec.py"):
+        if mod == "quadlink/frames.py":
             continue
         text = (ROOT / mod).read_text()
-        for marker in ("ned_to_enu(", "enu_to_ned(", "frd_to_flu("):
-            assert f"def {marker}" not in text, f"{mod} defines {marker}"
+        for idiom in idioms:
+            assert not idiom.search(text), (
+                f"{mod} changes frames by hand ({idiom.pattern}): use quadlink.frames"
+            )
+    # and the patterns do catch what they are for
+    bad = [
+        "v[..., [1, 0, 2]]",
+        "np.array([m.y, m.x, -m.z])",
+        "math.pi / 2.0 - yaw",
+        "np.diag([1.0, -1.0, -1.0])",
+    ]
+    assert all(idiom.search(b) for idiom, b in zip(idioms, bad, strict=True))

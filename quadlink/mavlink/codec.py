@@ -76,9 +76,8 @@ class Attitude:
 
 
 def position_of(m: Any) -> Position:
-    # NED -> ENU by hand (frames.ned_to_enu on a 3-vector costs more than the rest of a tick).
-    pos = np.array([m.y, m.x, -m.z], dtype=np.float64)
-    vel = np.array([m.vy, m.vx, -m.vz], dtype=np.float64)
+    pos = frames.ned_xyz_to_enu(m.x, m.y, m.z)
+    vel = frames.ned_xyz_to_enu(m.vx, m.vy, m.vz)
     return Position(int(m.time_boot_ms), pos, vel)
 
 

@@ -6,6 +6,7 @@ import math
 import struct
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -179,3 +180,55 @@ def test_batched_followers_equal_one_by_one() -> None:
         for x, y in zip(one, many, strict=True):
             assert np.allclose(x.eta_d, y.eta_d) and np.isclose(x.thrust_n, y.thrust_n) and x.flags == y.flags
             assert np.allclose(x.integral, y.integral)
+
+
+def test_a_link_survives_garbage_and_counts_it(tmp_path: Path) -> None:
+    """Real UDP on loopback: noise, a truncated packet, a bad CRC, an unknown id and a signed
+    packet arrive among good ones; recv() returns the good ones, counts the rest, never raises,
+    and the tlog holds exactly what was returned."""
+    import socket
+
+    from quadlink.mavlink.connection import Link
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    tlog = TlogWriter(tmp_path / "g.tlog")
+    link = Link(f"udpin:127.0.0.1:{port}", tlog)
+    enc = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    good = bytes(mav.MAVLink_local_position_ned_message(5, 1, 2, -3, 0, 0, 0).pack(enc))
+    bad_crc = bytearray(good)
+    bad_crc[-1] ^= 0xFF
+    unknown = bytearray(good)
+    unknown[7] = 0xEE  # message id 0xEE0000 + ...: no such message
+    signer = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    signer.signing.secret_key = bytes(32)
+    signer.signing.sign_outgoing = True
+    signed = bytes(mav.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3).pack(signer))
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for data in (
+            b"\x00" * 40,
+            good[:9],
+            bytes(bad_crc),
+            good,
+            bytes(unknown),
+            good + good,
+            signed,
+            b"\xfd",
+        ):
+            tx.sendto(data, ("127.0.0.1", port))
+        time.sleep(0.1)
+        msgs = link.recv()
+    finally:
+        tx.close()
+        link.close()
+        tlog.close()
+    kinds = [m.get_type() for m in msgs]
+    assert kinds.count("LOCAL_POSITION_NED") == 3 and set(kinds) <= {"LOCAL_POSITION_NED", "HEARTBEAT"}
+    assert link.bad >= 3 and link.received == len(msgs)
+    log = mavutil.mavlink_connection(str(tmp_path / "g.tlog"), dialect="ardupilotmega")
+    logged = []
+    while (m := log.recv_match()) is not None:
+        logged.append(m.get_type())
+    assert logged == kinds

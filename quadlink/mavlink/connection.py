@@ -43,7 +43,7 @@ class Link:
             self.conn.setup_signing(signing_key, sign_outgoing=True)
         self.received = 0
         self.sent = 0
-        self.bad = 0
+        self.bad = 0  # bad CRC, truncated, or an id the dialect does not know
         self.send_errors = 0
 
     @property
@@ -118,7 +118,10 @@ class Link:
         return out
 
     def _took(self, m: Any, out: list[Any]) -> None:
-        if m.get_type() == "BAD_DATA":
+        kind = m.get_type()
+        if kind == "BAD_DATA" or kind.startswith("UNKNOWN_"):
+            # An id the dialect does not know has no CRC seed to check it by: as likely noise
+            # that happened to start with a magic byte as a message we could use.
             self.bad += 1
             return
         self.received += 1

@@ -187,8 +187,9 @@ def test_preflight_refuses_a_formation_outside_its_geofence(tmp_path: Path) -> N
     assert not [m for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 400]
 
 
-def test_kill_9_leaves_a_readable_log_and_no_simulator(tmp_path: Path) -> None:
-    out = tmp_path / "run"
+def _fly_in_background(out: Path, log_bytes: int, *args: str) -> subprocess.Popen[str]:
+    """``quadlink fly`` on the shipped config in a subprocess, returned once its flight log
+    holds log_bytes (well into the mission)."""
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -199,21 +200,32 @@ def test_kill_9_leaves_a_readable_log_and_no_simulator(tmp_path: Path) -> None:
             str(ROOT / "configs" / "formation.yaml"),
             "--out",
             str(out),
-            "--quiet",
+            *args,
         ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
-    try:
-        deadline = time.monotonic() + 120
-        tlog = out / "flight.tlog"
-        while time.monotonic() < deadline and (not tlog.exists() or tlog.stat().st_size < 400_000):
-            time.sleep(0.2)
-        assert tlog.exists() and tlog.stat().st_size >= 400_000
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(10)
-    msgs = _read_tlog(tlog)
+    tlog = out / "flight.tlog"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and (not tlog.exists() or tlog.stat().st_size < log_bytes):
+        if proc.poll() is not None:
+            break
+        time.sleep(0.2)
+    if not (tlog.exists() and tlog.stat().st_size >= log_bytes):
+        proc.kill()
+        raise AssertionError(
+            f"the flight log never reached {log_bytes} bytes: {proc.communicate()[1][-1500:]}"
+        )
+    return proc
+
+
+def test_kill_9_leaves_a_readable_log_and_no_simulator(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    proc = _fly_in_background(out, 400_000, "--quiet")
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate(timeout=10)
+    msgs = _read_tlog(out / "flight.tlog")
     assert len(msgs) > 3000 and any(m.get_type() == "SET_ATTITUDE_TARGET" for m in msgs)
     sim_log = out / "sitl-mock.log"
     deadline = time.monotonic() + 10
@@ -224,26 +236,8 @@ def test_kill_9_leaves_a_readable_log_and_no_simulator(tmp_path: Path) -> None:
 
 def test_ctrl_c_lands_and_writes_the_metrics(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "quadlink",
-            "fly",
-            "--config",
-            str(ROOT / "configs" / "formation.yaml"),
-            "--out",
-            str(out),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    proc = _fly_in_background(out, 600_000)
     try:
-        deadline = time.monotonic() + 120
-        tlog = out / "flight.tlog"
-        while time.monotonic() < deadline and (not tlog.exists() or tlog.stat().st_size < 600_000):
-            time.sleep(0.2)
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=120)
     finally:
@@ -253,6 +247,13 @@ def test_ctrl_c_lands_and_writes_the_metrics(tmp_path: Path) -> None:
     assert "landing" in stderr and "INTERRUPTED" in stdout
     doc = json.loads((out / "metrics.json").read_text())
     assert doc["interrupted"] and not doc["completed"]
+    # nothing of the landing is missing from the log: every vehicle told to land, and disarmed
+    msgs = _read_tlog(out / "flight.tlog")
+    assert {m.target_system for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 21} == set(
+        range(1, 8)
+    )
+    last_hb = {m.get_srcSystem(): m for m in msgs if m.get_type() == "HEARTBEAT" and m.get_srcSystem() < 255}
+    assert len(last_hb) == 7 and all(not hb.base_mode & 128 for hb in last_hb.values())
 
 
 def test_a_vehicle_taken_over_is_released_not_fought(tmp_path: Path) -> None:

@@ -192,7 +192,12 @@ def _run_fly(args: argparse.Namespace) -> int:
             )
             fleet = embedded.start(scenario, out, log)
             urls = fleet.urls
-        flight = Flight(scenario, urls, tlog, log, embedded=fleet is not None)
+        hover = None
+        if fleet is not None and scenario.flight.sim is not None:
+            from sitl_mock.autopilot import PERSONALITIES
+
+            hover = PERSONALITIES[scenario.flight.sim.personality].true_hover
+        flight = Flight(scenario, urls, tlog, log, embedded=fleet is not None, known_hover=hover)
         result = flight.run()
     finally:
         tlog.close()

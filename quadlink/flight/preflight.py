@@ -111,12 +111,9 @@ def setup_streams(io: FlightIO, telemetry_hz: float, timeout_s: float) -> None:
             raise FlightError(f"{where(v)}: no ATTITUDE_QUATERNION")
 
 
-# The simulator's true hover throttle per personality (sitl_mock.autopilot): an embedded
-# fleet is ours, so its calibration is known; ArduPilot's MOT_THST_HOVER overstates it.
-EMBEDDED_HOVER = {PX4: 0.5, ARDUPILOT: 0.36}
-
-
-def read_parameters(io: FlightIO, s: Scenario, timeout_s: float, embedded: bool = False) -> list[Check]:
+def read_parameters(
+    io: FlightIO, s: Scenario, timeout_s: float, known_hover: float | None = None
+) -> list[Check]:
     """PX4: report COM_OF_LOSS_T and COM_OBL_RC_ACT. ArduPilot: set GUID_OPTIONS bit 3 and
     read it back. Both: the hover throttle when the config leaves it to the vehicle."""
     checks: list[Check] = []
@@ -133,13 +130,13 @@ def read_parameters(io: FlightIO, s: Scenario, timeout_s: float, embedded: bool 
             checks.append(_ardupilot_guid_options(io, v, got, timeout_s))
         hover_param = "MPC_THR_HOVER" if v.session.autopilot == PX4 else "MOT_THST_HOVER"
         hover = v.cfg.hover_throttle if v.cfg.hover_throttle is not None else got.get(hover_param)
-        if embedded and v.cfg.hover_throttle is None:
-            hover = EMBEDDED_HOVER[v.session.autopilot]
+        if known_hover is not None and v.cfg.hover_throttle is None:
+            hover = known_hover  # an embedded fleet's true hover: the simulator is ours
         if hover is None or not 0.05 < hover < 0.95:
             raise FlightError(
                 f"{where(v)}: no hover throttle: set vehicles[].hover_throttle or {hover_param}"
             )
-        if v.cfg.hover_throttle is None and v.session.autopilot == ARDUPILOT and not embedded:
+        if v.cfg.hover_throttle is None and v.session.autopilot == ARDUPILOT and known_hover is None:
             io.log(
                 f"  {v.name}: warning: hover throttle from MOT_THST_HOVER ({hover:.3f}); ArduPilot's real "
                 "hover is often lower (SITL: 0.355 against 0.39): set vehicles[].hover_throttle"

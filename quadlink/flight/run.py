@@ -53,10 +53,21 @@ class FlightResult:
 
 class Flight(FlightIO):
     def __init__(
-        self, s: Scenario, urls: dict[str, str], tlog: TlogWriter, log: Log, *, embedded: bool = False
+        self,
+        s: Scenario,
+        urls: dict[str, str],
+        tlog: TlogWriter,
+        log: Log,
+        *,
+        embedded: bool = False,
+        known_hover: float | None = None,
     ) -> None:
+        """embedded: the vehicles are a sitl_mock fleet started for this flight (origins at
+        their spawn points, disturbance events on its scenario clock); known_hover: its true
+        hover throttle, used where the config gives none."""
         self.s = s
         self.embedded = embedded
+        self.known_hover = known_hover
         vehicles = []
         order = [v for v in s.vehicles if v.role == "leader"] + [v for v in s.vehicles if v.role != "leader"]
         for i, vc in enumerate(order):
@@ -115,7 +126,7 @@ class Flight(FlightIO):
         self.log(f"quadlink fly: {s.name}: {len(self.vehicles)} vehicles, waiting for their heartbeats")
         preflight.wait_heartbeats(self, f.connect_timeout_s)
         preflight.setup_streams(self, self._hz, f.preflight_timeout_s)
-        checks = preflight.read_parameters(self, s, f.preflight_timeout_s, self.embedded)
+        checks = preflight.read_parameters(self, s, f.preflight_timeout_s, self.known_hover)
         preflight.place_in_world(self, s, f.preflight_timeout_s, spawn_origins=self.embedded)
         for v in self.vehicles:
             assert v.profile is not None

@@ -220,6 +220,22 @@ def _run_fly(args: argparse.Namespace) -> int:
     return EXIT_OK if result.ok else EXIT_FAILED
 
 
+def _run_replay(args: argparse.Namespace) -> int:
+    from .replay.command import run
+
+    if not (math.isfinite(args.speed) and args.speed > 0):
+        raise QuadlinkError(f"--speed: expected a positive number (4 plays 4x faster), got {args.speed:g}")
+    return run(
+        args.logs,
+        config=args.config,
+        out=Path(args.out) if args.out else _default_out("replay"),
+        play=args.play,
+        speed=args.speed,
+        what_if_path=args.what_if,
+        quiet=args.quiet,
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="quadlink", description=__doc__)
     parser.add_argument("--version", action="version", version=f"quadlink {__version__}")
@@ -253,6 +269,30 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--duration", type=float, metavar="S", help="mission length [s] (default: the config's)")
     fly.add_argument("--quiet", action="store_true", help="no progress or status view")
     fly.set_defaults(func=_run_fly)
+    rep = sub.add_parser(
+        "replay",
+        help="read a flight log (.tlog, PX4 .ulg, ArduPilot .bin): metrics, figures, playback, what-if",
+        description="Rebuild every vehicle of a flight log in quadlink's frames, measure it (the formation "
+        "metrics need the flight's config), draw it and write an index.html; or play it back onto a "
+        "MAVLink link; or re-run the controllers on it with other gains.",
+    )
+    rep.add_argument(
+        "logs",
+        nargs="+",
+        metavar="LOG",
+        help=".tlog, .ulg or .bin; several ULog/dataflash files form one flight",
+    )
+    rep.add_argument("--config", help="the flight's YAML: the reference and formation, for the errors")
+    rep.add_argument("--out", metavar="DIR", help="output folder (default: runs/replay-<time>/)")
+    rep.add_argument(
+        "--play", metavar="URL", help="send the vehicles' messages onto a link, e.g. udpout:127.0.0.1:14550"
+    )
+    rep.add_argument("--speed", type=float, default=1.0, help="playback speed-up (default 1)")
+    rep.add_argument(
+        "--what-if", metavar="GAINS.yaml", help="re-run the controllers with these gains (needs --config)"
+    )
+    rep.add_argument("--quiet", action="store_true", help="no progress line")
+    rep.set_defaults(func=_run_replay)
     check = sub.add_parser(
         "check",
         help="validate a flight config without connecting to anything",

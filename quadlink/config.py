@@ -568,6 +568,22 @@ def load_scenario(
     )
 
 
+def load_gains(path: str | Path) -> tuple[GainSet, str]:
+    """The ``gains`` key of a YAML file (a what-if's gains file, or a whole config whose gains
+    are wanted): a profile name or a mapping, as in a config. Returns (gains, profile label)."""
+    source = str(path)
+    try:
+        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise QuadlinkError(f"{source}: cannot read the gains file: {exc.strerror or exc}") from None
+    except yaml.YAMLError as exc:
+        raise QuadlinkError(f"{source}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    root = _Node(data, source, "")
+    if not isinstance(data, dict) or "gains" not in data:
+        root.fail("gains", "expected a 'gains' key: a profile name (paper, real-link) or a mapping")
+    return _gains(root)
+
+
 def scenario_from_dict(
     data: Any,
     source: str = "<config>",

@@ -143,14 +143,48 @@ def geodetic_to_enu(
     return np.array([east, north, alt_m - alt0])
 
 
+def euler_of_quats(q: Array) -> Array:
+    """ZYX (roll, pitch, yaw) (m, 3) of quaternions (m, 4) (w, x, y, z): ``euler_of_quat``
+    for a whole log at once. Rows that are not quaternions (zero, NaN) give NaN."""
+    q = np.asarray(q, dtype=np.float64)
+    norm = np.sqrt(np.sum(q * q, axis=1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        w, x, y, z = (q / np.where(norm > 0.5, norm, np.nan)[:, None]).T
+        roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+        pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
+        yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return np.stack([roll, pitch, yaw], axis=1)
+
+
+def eulers_ned_frd_to_enu_flu(euler_ned_frd: Array) -> Array:
+    """``euler_ned_frd_to_enu_flu`` over rows (m, 3)."""
+    e = np.asarray(euler_ned_frd, dtype=np.float64)
+    yaw = (math.pi / 2.0 - e[:, 2] + math.pi) % (2.0 * math.pi) - math.pi
+    return np.stack([e[:, 0], -e[:, 1], yaw], axis=1)
+
+
+def eulers_enu_flu_of_q_ned_frd(q_ned_frd: Array) -> Array:
+    """ENU/FLU ZYX angles (m, 3) of ATTITUDE_QUATERNION / SET_ATTITUDE_TARGET quaternions (m, 4)."""
+    return eulers_ned_frd_to_enu_flu(euler_of_quats(q_ned_frd))
+
+
+def body_rates_frd_to_flu(rates_frd: Array) -> Array:
+    """Body rates (..., 3) FRD -> FLU (a body vector like any other)."""
+    return frd_to_flu(rates_frd)
+
+
 __all__ = [
     "EARTH_RADIUS_M",
     "body_rates_frd_to_euler_rates_enu_flu",
+    "body_rates_frd_to_flu",
     "enu_to_ned",
     "euler_enu_flu_of_q_ned_frd",
     "euler_enu_flu_to_ned_frd",
     "euler_ned_frd_to_enu_flu",
     "euler_of_quat",
+    "euler_of_quats",
+    "eulers_enu_flu_of_q_ned_frd",
+    "eulers_ned_frd_to_enu_flu",
     "flu_to_frd",
     "frd_to_flu",
     "geodetic_to_enu",

@@ -1,8 +1,10 @@
 """What a flight recorded, tick by tick, and its metrics in ``quadlink sim``'s shape.
 
 Errors are computed from what the vehicles reported (not from the predicted states the laws
-saw): the leader's tracking error xi_d - xi at its telemetry's time, each follower's
-formation error against the leader's reported state at the same time.
+saw), after the flight and by the same code for ``quadlink fly`` and ``quadlink replay``: the
+leader's tracking error xi_d - xi at its telemetry's time, each follower's formation error
+against the leader's reported state at the same time (its newest report at or before that
+time, carried forward at its reported velocity: zero time in lockstep).
 """
 
 from __future__ import annotations
@@ -19,20 +21,66 @@ from ..metrics import vehicle_metrics
 Array = NDArray[np.float64]
 
 
+# A leader report older than this is not carried forward to a follower's time: no error sample.
+MAX_LEADER_AGE_S = 0.1
+
+
 @dataclass
 class Track:
+    """One vehicle's mission ticks: mission time t [s], world ENU position [m] and velocity
+    [m/s] and yaw [rad] as reported, tilt [rad], the limit flags and the attitude error [rad]."""
+
     t: list[float] = field(default_factory=list)
-    err: list[Array] = field(default_factory=list)
+    pos: list[Array] = field(default_factory=list)
+    vel: list[Array] = field(default_factory=list)
+    yaw: list[float] = field(default_factory=list)
     tilt: list[float] = field(default_factory=list)
     flags: list[int] = field(default_factory=list)
     att_err: list[Array] = field(default_factory=list)
+    last_err: Array | None = None  # the newest tick's error against where it aimed (the live view)
 
-    def add(self, t: float, err: Array, tilt: float, flags: int, att_err: Array) -> None:
+    def add(
+        self, t: float, pos: Array, vel: Array, yaw: float, tilt: float, flags: int, att_err: Array
+    ) -> None:
         self.t.append(t)
-        self.err.append(err)
+        self.pos.append(pos)
+        self.vel.append(vel)
+        self.yaw.append(yaw)
         self.tilt.append(tilt)
         self.flags.append(flags)
         self.att_err.append(att_err)
+
+
+def leader_errors(s: Scenario, track: Track, ref_shift: Array) -> tuple[Array, Array]:
+    """(t (m,), xi_d(t) - xi (m, 3)) of the leader's ticks."""
+    t = np.array(track.t, dtype=np.float64)
+    if t.size == 0:
+        return t, np.zeros((0, 3))
+    ref = s.reference(t)
+    return t, ref.pos + ref_shift - np.array(track.pos)
+
+
+def follower_errors(
+    s: Scenario, leader: Track, track: Track, slot: int
+) -> tuple[Array, Array, NDArray[np.int64]]:
+    """(t (k,), formation error (k, 3), which of the follower's ticks they are (k,)) against
+    the leader's newest report at or before each tick, carried to it at its velocity."""
+    t = np.array(track.t, dtype=np.float64)
+    lt = np.array(leader.t, dtype=np.float64)
+    j = np.searchsorted(lt, t, side="right") - 1
+    keep: NDArray[np.int64] = np.nonzero(j >= 0)[0]
+    keep = keep[t[keep] - lt[j[keep]] <= MAX_LEADER_AGE_S]
+    if keep.size == 0:
+        return t[:0], np.zeros((0, 3)), keep
+    t, j = t[keep], j[keep]
+    dt = (t - lt[j])[:, None]
+    lead_pos = np.array(leader.pos)[j] + np.array(leader.vel)[j] * dt
+    yaw = np.array(leader.yaw)[j]
+    off = s.formation.offsets(t)[0][:, slot]
+    c, sn = np.cos(yaw), np.sin(yaw)
+    rotated = np.stack([c * off[:, 0] - sn * off[:, 1], sn * off[:, 0] + c * off[:, 1], off[:, 2]], axis=1)
+    err: Array = lead_pos + rotated - np.array(track.pos)[keep]
+    return t, err, keep
 
 
 def metrics_document(
@@ -42,21 +90,28 @@ def metrics_document(
     tracks: list[Track],
     extra: dict[str, Any],
     scenario_offset_s: float = 0.0,
+    ref_shift: Array | None = None,
 ) -> dict[str, Any]:
-    """scenario_offset_s: when the simulator's disturbance clock started, in mission time (its
-    events are that much later on the mission clock)."""
+    """tracks: the leader's first, then the followers' in formation-slot order.
+    scenario_offset_s: when the simulator's disturbance clock started, in mission time (its
+    events are that much later on the mission clock); ref_shift (3,) [m]: added to the
+    leader's reference (a take-off start flies it that much higher)."""
     events = s.disturbances.event_times() if s.flight.sim is not None else []
     events = [e + scenario_offset_s for e in events]
     leads = s.disturbances.event_leads() if s.flight.sim is not None else []
     vehicles: dict[str, Any] = {}
     longest = 0.0
-    for name, role, tr in zip(names, roles, tracks, strict=True):
-        if len(tr.t) < 2:
-            vehicles[name] = {"role": role, "samples": len(tr.t)}
+    shift = np.zeros(3) if ref_shift is None else ref_shift
+    for i, (name, role, tr) in enumerate(zip(names, roles, tracks, strict=True)):
+        if role == "leader":
+            t, err = leader_errors(s, tr, shift)
+            rows: NDArray[np.int64] = np.arange(t.size)
+        else:
+            t, err, rows = follower_errors(s, tracks[0], tr, i - 1)
+        if t.size < 2:
+            vehicles[name] = {"role": role, "samples": int(t.size)}
             continue
-        t = np.array(tr.t)
         longest = max(longest, float(t[-1]))
-        err = np.array(tr.err)
         m = vehicle_metrics(
             t,
             err,
@@ -64,13 +119,13 @@ def metrics_document(
             events,
             steady_window_s=s.metrics.steady_window_s,
             settle_threshold_m=s.metrics.settle_threshold_m,
-            tilt=np.array(tr.tilt),
-            att_err=np.array(tr.att_err) if role == "leader" else None,
+            tilt=np.array(tr.tilt)[rows],
+            att_err=np.array(tr.att_err)[rows] if role == "leader" else None,
             leads=leads,
-            flags=np.array(tr.flags, dtype=np.float64),
+            flags=np.array(tr.flags, dtype=np.float64)[rows],
             dt=float(np.median(np.diff(t))),
         )
-        m["samples"] = len(tr.t)
+        m["samples"] = int(t.size)
         vehicles[name] = m
     return {
         "controller": s.controller,

@@ -206,7 +206,17 @@ class Flight(FlightIO):
                 recent = list(v.session.lag_samples)[-4:]
                 v.session.lag_samples.clear()
                 v.session.lag_samples.extend(recent)
+            self._log_world(v)
         self.phase = MISSION
+
+    def _log_world(self, v: FlightVehicle) -> None:
+        """Where v is in the world and on the mission clock, and its thrust profile, exact to
+        float64 (DEBUG_FLOAT_ARRAY carries float32: each value is logged as two), so that a
+        replay rebuilds the same errors and a what-if the same setpoints."""
+        assert v.profile is not None and self.t0_ms is not None
+        origin = v.origin_enu if v.origin_enu is not None else np.zeros(3)
+        values = [*origin, v.clock_offset_ms, self.t0_ms, v.profile.hover_throttle, v.profile.weight_n]
+        self.log_message(codec.world_record(v.index, self.t0_ms, values))
 
     def _command_all(self, what: str, send: Any) -> None:
         pend = [(v, send(v)) for v in self.vehicles]
@@ -435,24 +445,18 @@ class Flight(FlightIO):
         return self._leader_cache[1]
 
     def _record(self, v: FlightVehicle, cmd: Any, horizon: float, thrust: float, stamp_ms: int) -> None:
-        """The error at the telemetry's own time from reported states, and the signals."""
+        """The tick's reported state (errors come from these after the flight: ``record``),
+        and the signals, with the position the tick aimed at (the log's own reference)."""
         assert v.kin is not None
         k = v.kin
-        if v.role == "leader":
-            ref = self._ref(k.t)
-            err = ref.pos[0] + self._ref_shift() - k.pos
-        else:
-            lk = self._leader_at(k.t)
-            assert lk is not None
-            d, _ = self._offsets(k.t)
-            off = d[0, self._slot(v)]
-            c, sn = math.cos(lk.yaw), math.sin(lk.yaw)
-            err = lk.pos + np.array([c * off[0] - sn * off[1], sn * off[0] + c * off[1], off[2]]) - k.pos
         a = v.session.telemetry.attitude
         assert a is not None
         att_err = v.last_command.eta_d - a.euler_enu_flu if v.last_command is not None else np.zeros(3)
         att_err[2] = (att_err[2] + math.pi) % (2 * math.pi) - math.pi
-        self.tracks[v.index].add(k.t, err, v.tilt_rad(), cmd.flags, att_err)
+        track = self.tracks[v.index]
+        track.add(k.t, k.pos, k.vel, k.yaw, v.tilt_rad(), cmd.flags, att_err)
+        desired = self._desired(v, k)
+        track.last_err = desired - k.pos
         if self.s.flight.signals:
             values = np.concatenate(
                 [
@@ -466,9 +470,22 @@ class Flight(FlightIO):
                     cmd.eta_d,
                     [thrust, cmd.flags, horizon],
                     k.pos,
+                    desired,
                 ]
             )
             self.log_message(codec.signals(v.index, stamp_ms, values))
+
+    def _desired(self, v: FlightVehicle, k: Kinematics) -> np.ndarray:
+        """Where v should be at its telemetry's time: the reference, or its slot around the
+        leader's newest state carried to that time."""
+        if v.role == "leader":
+            return np.asarray(self._ref(k.t).pos[0] + self._ref_shift())
+        lk = self._leader_at(k.t)
+        if lk is None:
+            return np.full(3, math.nan)
+        off = self._offsets(k.t)[0][0, self._slot(v)]
+        c, sn = math.cos(lk.yaw), math.sin(lk.yaw)
+        return lk.pos + np.array([c * off[0] - sn * off[1], sn * off[0] + c * off[1], off[2]])
 
     def _maybe_timesync(self, v: FlightVehicle, stamp_ms: int) -> None:
         due = self._next_timesync.get(v.index, -math.inf)
@@ -659,7 +676,7 @@ class Flight(FlightIO):
         }
         offset = self._scenario_offset_s()
         extra["scenario_clock_offset_s"] = offset
-        doc = metrics_document(self.s, names, roles, self.tracks, extra, offset)
+        doc = metrics_document(self.s, names, roles, self.tracks, extra, offset, self._ref_shift())
         diverged = any(
             max(v.get("max_abs_m", [0.0])) > self.s.metrics.diverge_error_m for v in doc["vehicles"].values()
         )

@@ -66,8 +66,8 @@ class StatusView:
         for v in f.vehicles:
             s = v.session
             age = "-" if now is None or v.kin is None else f"{1000 * max(0.0, now - v.kin.t):.0f}"
-            tr = f.tracks[v.index]
-            err = f"{float(np.linalg.norm(tr.err[-1])):.3f}" if tr.err else "-"
+            e = f.tracks[v.index].last_err
+            err = f"{float(np.linalg.norm(e)):.3f}" if e is not None else "-"
             rows.append(
                 f"  {v.name:10} {s.mode_name:12} {'yes' if s.armed else 'no':5} {v.state:9} {age:>6} "
                 f"{err:>7} "

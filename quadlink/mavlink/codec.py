@@ -54,6 +54,19 @@ SIGNAL_FIELDS = (
     "pos_x_m",
     "pos_y_m",
     "pos_z_m",
+    "des_x_m",
+    "des_y_m",
+    "des_z_m",
+)
+WORLD_NAME = "ql_world"  # DEBUG_FLOAT_ARRAY.name of a vehicle's world placement (mission start)
+WORLD_FIELDS = (
+    "origin_x_m",
+    "origin_y_m",
+    "origin_z_m",
+    "clock_offset_ms",
+    "t0_ms",
+    "hover_throttle",
+    "weight_n",
 )
 
 
@@ -156,6 +169,28 @@ def signals(array_id: int, stamp_ms: int, values: Array) -> Any:
     for k, x in enumerate(values[: len(data)]):
         data[k] = float(x) if math.isfinite(float(x)) else math.nan
     return mav.MAVLink_debug_float_array_message(int(stamp_ms) * 1000, SIGNALS_NAME.encode(), array_id, data)
+
+
+def split_float64(values: list[float]) -> list[float]:
+    """Each value as two float32-representable numbers, hi + lo (exact to about 1e-14
+    relative): DEBUG_FLOAT_ARRAY's data is float32."""
+    out: list[float] = []
+    for x in values:
+        hi = float(np.float32(x))
+        out += [hi, float(np.float32(x - hi))]
+    return out
+
+
+def join_float64(data: Array) -> Array:
+    """``split_float64``'s inverse over the last axis: (..., 2k) -> (..., k)."""
+    d = np.asarray(data, dtype=np.float64)
+    return d[..., 0::2] + d[..., 1::2]
+
+
+def world_record(array_id: int, t0_ms: float, values: list[float]) -> Any:
+    """A vehicle's world placement (WORLD_FIELDS order) as DEBUG_FLOAT_ARRAY ``ql_world``."""
+    data = split_float64(values) + [0.0] * (58 - 2 * len(values))
+    return mav.MAVLink_debug_float_array_message(int(t0_ms) * 1000, WORLD_NAME.encode(), array_id, data)
 
 
 def named_value(stamp_ms: int, name: str, value: float) -> Any:

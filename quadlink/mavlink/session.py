@@ -18,6 +18,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from . import modes
 from .codec import Attitude, Geodetic, Position, attitude_of, global_of, home_of, position_of
 from .connection import Link, command_name, result_name
 
@@ -124,24 +125,12 @@ class Session:
     def in_offboard(self) -> bool:
         """In the mode that follows our setpoints: OFFBOARD (PX4), GUIDED[_NOGPS] (ArduPilot)."""
         hb = self.heartbeat
-        if hb is None or not hb.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return False
-        if hb.autopilot == PX4:
-            return (hb.custom_mode >> 16) & 0xFF == PX4_OFFBOARD_MAIN
-        return hb.custom_mode in (AP_GUIDED, AP_GUIDED_NOGPS)
+        return hb is not None and modes.follows_setpoints(hb.autopilot, hb.base_mode, hb.custom_mode)
 
     @property
     def mode_name(self) -> str:
         hb = self.heartbeat
-        if hb is None:
-            return "-"
-        if hb.autopilot == PX4:
-            main, sub = (hb.custom_mode >> 16) & 0xFF, (hb.custom_mode >> 24) & 0xFF
-            names = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 6: "OFFBOARD", 7: "STABILIZED"}
-            auto = {2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
-            return f"AUTO.{auto.get(sub, sub)}" if main == PX4_AUTO_MAIN else names.get(main, str(main))
-        names = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND"}
-        return names.get(hb.custom_mode, "GUIDED_NOGPS" if hb.custom_mode == 20 else str(hb.custom_mode))
+        return "-" if hb is None else modes.mode_name(hb.autopilot, hb.base_mode, hb.custom_mode)
 
     # ------------------------------------------------------------------ messages in
     def handle(self, m: Any, wall: float | None = None) -> None:

@@ -1,0 +1,1 @@
+"""quadlink replay: reading, measuring, drawing and re-running flight logs."""

@@ -1,0 +1,213 @@
+"""``quadlink replay LOG...``: read, measure, draw, play back, or re-run a flight log."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..config import Scenario, load_gains, load_scenario
+from ..errors import QuadlinkError
+from ..flight.record import follower_errors, leader_errors
+from ..flightdata import FlightLog
+from ..metrics import format_table, summary_rows
+from . import measure, whatif
+from .load import read_logs
+from .rebuild import Flight, Member, rebuild
+from .result import Replay, VehicleTrack
+
+Log = Callable[[str], None]
+
+
+def run(
+    logs: list[str],
+    *,
+    config: str | None,
+    out: Path,
+    play: str | None = None,
+    speed: float = 1.0,
+    what_if_path: str | None = None,
+    quiet: bool = False,
+) -> int:
+    def log(msg: str) -> None:
+        print(msg, file=sys.stderr)
+
+    s = load_scenario(config) if config else None
+    gains = load_gains(what_if_path) if what_if_path else None
+    if what_if_path and s is None:
+        raise QuadlinkError(
+            f"--what-if {what_if_path}: expected --config too "
+            "(the re-run needs the flight's reference and formation)"
+        )
+    started = time.monotonic()
+    flog = read_logs(logs)
+    log(
+        f"quadlink replay: {', '.join(flog.paths)}: {flog.format}, {len(flog.vehicles)} vehicle(s), "
+        f"{int(flog.stats.get('messages', 0))} messages in {time.monotonic() - started:.2f} s"
+    )
+    for p in flog.problems:
+        log(f"  warning: {p}")
+    if play is not None:
+        return _play(flog, play, speed, quiet, log)
+    _make_dir(out)
+    f = rebuild(flog, s)
+    doc = measure.metrics(f, s)
+    extra_tables = {"link": measure.link_rows(doc), "modes [s]": measure.mode_rows(doc)}
+    if gains is not None and s is not None:
+        doc["what_if"] = _what_if(f, s, gains, what_if_path or "", out, log)
+        extra_tables["what-if"] = whatif.summary_rows(doc["what_if"]["vehicles"])
+    _write_json(out / "metrics.json", doc)
+    table = summary_rows(doc) if _has_errors(doc) else track_rows(f)
+    print(format_table(table))
+    for name, rows in extra_tables.items():
+        print(f"\n{name}:")
+        print(format_table(rows))
+    view = _view(f, s, doc)
+    from .figures import draw
+    from .html import write_index
+
+    figures = draw(view, out)
+    if "what_if" in doc:
+        figures.append(out / "whatif.png")
+    index = write_index(out, view, table, figures, extra_tables)
+    print(f"OK: metrics {out / 'metrics.json'}, {len(figures)} figures, report {index}")
+    return 0
+
+
+def _make_dir(out: Path) -> None:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise QuadlinkError(f"--out {out}: cannot create the folder: {exc.strerror or exc}") from None
+
+
+def _write_json(path: Path, doc: dict[str, Any]) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(doc, indent=2, default=_json_default) + "\n", encoding="utf-8")
+    tmp.replace(path)
+
+
+def _json_default(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    raise TypeError(f"not JSON: {type(x).__name__}")
+
+
+def _has_errors(doc: dict[str, Any]) -> bool:
+    return any("steady_mean_norm_m" in v for v in doc["vehicles"].values())
+
+
+def track_rows(f: Flight) -> list[list[str]]:
+    """Per vehicle, what its track says without a reference: span, path, speed, tilt."""
+    rows = [
+        ["vehicle", "role", "sysid", "samples", "span [s]", "path [m]", "max speed [m/s]", "max tilt [deg]"]
+    ]
+    for m in f.members:
+        tr = m.track
+        if len(tr.t) < 2:
+            rows.append([m.name, m.role, str(m.sysid), str(len(tr.t)), "-", "-", "-", "-"])
+            continue
+        pos, vel = np.array(tr.pos), np.array(tr.vel)
+        rows.append(
+            [
+                m.name,
+                m.role,
+                str(m.sysid),
+                str(len(tr.t)),
+                f"{tr.t[-1] - tr.t[0]:.1f}",
+                f"{float(np.sum(np.linalg.norm(np.diff(pos, axis=0), axis=1))):.1f}",
+                f"{float(np.max(np.linalg.norm(vel, axis=1))):.2f}",
+                f"{math.degrees(float(np.nanmax(tr.tilt))):.1f}",
+            ]
+        )
+    return rows
+
+
+# ---------------------------------------------------------------------- figures' input
+def _view(f: Flight, s: Scenario | None, doc: dict[str, Any]) -> Replay:
+    vehicles = [_vehicle_view(f, s, m) for m in f.members]
+    label = "mission time [s]" if f.mission_clock else "log time [s]"
+    return Replay(", ".join(Path(p).name for p in f.log.paths), label, vehicles, doc, list(f.log.problems))
+
+
+def _vehicle_view(f: Flight, s: Scenario | None, m: Member) -> VehicleTrack:
+    v = m.log
+    kin, att, sent = v.kinematic, v.attitude, v.sent
+    vt = VehicleTrack(m.name, m.role, m.sysid)
+    vt.t = f.sample_time(m, kin.t_s, kin.stamp_ms)
+    vt.pos_enu = m.origin_enu + kin.pos_local_enu
+    vt.vel_enu = kin.vel_enu
+    vt.att_t = f.sample_time(m, att.t_s, att.stamp_ms)
+    vt.euler = att.euler_enu_flu
+    vt.sp_t = f.sample_time(m, sent.t_s, sent.stamp_ms)
+    vt.sp_euler, vt.sp_thrust = sent.euler_enu_flu, sent.thrust
+    if sent.t_s.size == 0 and v.target.t_s.size:
+        tg = v.target
+        vt.sp_t, vt.sp_euler, vt.sp_thrust = (
+            f.sample_time(m, tg.t_s, tg.stamp_ms),
+            tg.euler_enu_flu,
+            tg.thrust,
+        )
+    starts = f.to_track_time(np.array([t for t, _mode in v.modes], dtype=np.float64), m)
+    vt.modes = [(float(t), mode) for t, (_tl, mode) in zip(starts, v.modes, strict=True)]
+    vt.err_t, vt.err = _errors(f, s, m)
+    return vt
+
+
+def _errors(f: Flight, s: Scenario | None, m: Member) -> tuple[np.ndarray, np.ndarray]:
+    if s is None or not f.mission_clock:
+        return measure.logged_errors(f, m)
+    if m.role == "leader":
+        shift = (
+            np.array([0.0, 0.0, s.flight.takeoff_altitude_m]) if s.flight.start == "takeoff" else np.zeros(3)
+        )
+        return leader_errors(s, m.track, shift)
+    t, err, _rows = follower_errors(s, f.members[0].track, m.track, m.index - 1)
+    return t, err
+
+
+# ---------------------------------------------------------------------- what-if
+def _what_if(f: Flight, s: Scenario, gains: Any, label: str, out: Path, log: Log) -> dict[str, Any]:
+    gain_set, profile = gains
+    log(f"quadlink replay: what-if: {len(f.members)} vehicle(s) re-run with the gains of {label} ({profile})")
+    vehicles = whatif.what_if(f, s, gain_set)
+    from .figures import draw_whatif
+
+    draw_whatif(vehicles, f"flown ({s.gains_profile})", f"what-if ({profile})", out)
+    return {
+        "gains_file": label,
+        "gains": profile,
+        "flown_with": s.gains_profile,
+        "vehicles": whatif.summary(vehicles),
+    }
+
+
+# ---------------------------------------------------------------------- playback
+def _play(flog: FlightLog, url: str, speed: float, quiet: bool, log: Log) -> int:
+    if flog.format != "tlog":
+        raise QuadlinkError(f"--play: expected a .tlog (MAVLink packets to send), got a {flog.format} log")
+    from ..mavlink.playback import play
+    from ..mavlink.tlog import read_tlog
+
+    packets = [p for path in flog.paths for p in read_tlog(path, []).packets()]
+    sysids = set(flog.vehicles)
+    log(f"quadlink replay: playing the messages of system(s) {sorted(sysids)} onto {url} at {speed:g}x")
+    last = [0.0]
+
+    def progress(done: float, total: float) -> None:
+        if quiet or time.monotonic() - last[0] < 1.0:
+            return
+        last[0] = time.monotonic()
+        print(f"\r  {done:7.1f} / {total:.1f} s of the log", end="", file=sys.stderr, flush=True)
+
+    stats = play(packets, url, speed=speed, sysids=sysids, progress=progress)
+    if not quiet:
+        print(file=sys.stderr)
+    print(f"OK: played {stats.packets} packets ({stats.seconds:.1f} s) onto {url}")
+    return 0

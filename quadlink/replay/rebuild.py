@@ -1,0 +1,281 @@
+"""A log's vehicles put back into one world frame and on one clock, as ``quadlink fly`` had
+them, and their tracks: the input of the metrics, the figures and the what-if.
+
+A ``quadlink fly`` log says everything itself: the vehicle table, each vehicle's world origin
+and clock (``ql_world``, exact to float64) and which telemetry each control tick answered
+(``ql_ctl``). For other logs the world comes from HOME_POSITION (or the config's offsets) and
+the clock is the log's own; with a config, the mission starts when the leader first follows
+setpoints (OFFBOARD / GUIDED).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..config import Scenario
+from ..errors import QuadlinkError
+from ..flight.record import Track
+from ..flightdata import FlightLog, QuadlinkRecords, VehicleLog
+from ..frames import geodetic_to_enu
+from ..mavlink.codec import SIGNAL_FIELDS
+from ..mavlink.modes import follows_setpoints_name
+
+Array = NDArray[np.float64]
+_SIG = {name: k for k, name in enumerate(SIGNAL_FIELDS)}
+
+
+@dataclass
+class Member:
+    """One vehicle of the flight: who it is, where its origin is, and its clock."""
+
+    index: int  # 0 the leader, then the followers in formation-slot order; or log order
+    name: str
+    role: str  # leader | follower | vehicle
+    sysid: int
+    log: VehicleLog
+    origin_enu: Array  # (3,) [m]
+    clock_offset_ms: float = 0.0  # its clock minus the leader's (quadlink logs)
+    hover_throttle: float | None = None
+    weight_n: float | None = None
+    tick_rows: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    tick_log_t: Array = field(default_factory=lambda: np.zeros(0))  # (k,) log time of each tick's telemetry
+    # (k,) each tick's attitude and position report: rows of log.attitude, log.kinematic
+    att_rows: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    kin_rows: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    track: Track = field(default_factory=Track)
+
+
+@dataclass
+class Flight:
+    log: FlightLog
+    members: list[Member]
+    mission_clock: bool  # tracks are on mission time (else the log's clock from its start)
+    t0_ms: float | None = None  # quadlink logs: mission start on the fleet clock
+    t0_log_s: float = 0.0  # the log time of track time 0 (quadlink logs: of the first tick)
+    scenario_offset_s: float = 0.0
+
+    def to_track_time(self, t_log_s: Array, m: Member | None = None) -> Array:
+        """Log times [s] on the tracks' clock. A quadlink log is stamped in wall time, and a
+        lockstep flight's mission time runs faster than that: its log times go through the
+        vehicle's own telemetry (log time -> its stamp) onto the mission clock."""
+        t = np.asarray(t_log_s, dtype=np.float64)
+        m = m if m is not None else (self.members[0] if self.members else None)
+        if self.t0_ms is None or m is None or m.log.kinematic.t_s.size < 2:
+            return t - self.t0_log_s
+        kin = m.log.kinematic
+        rows = accepted(kin.stamp_ms, strict=True)
+        lt = np.maximum.accumulate(kin.t_s[rows])
+        stamp = np.interp(t, lt, kin.stamp_ms[rows])
+        stamp = np.where(t < lt[0], kin.stamp_ms[rows[0]] + (t - lt[0]) * 1e3, stamp)
+        stamp = np.where(t > lt[-1], kin.stamp_ms[rows[-1]] + (t - lt[-1]) * 1e3, stamp)
+        return np.asarray((stamp - m.clock_offset_ms) * 1e-3 - self.t0_ms * 1e-3)
+
+    def sample_time(self, m: Member, t_log_s: Array, stamp_ms: Array) -> Array:
+        """Samples' times on the tracks' clock: from their own stamps where the flight's clock
+        is known (a quadlink log), else from the log's clock."""
+        if self.t0_ms is not None and stamp_ms.size and np.all(np.isfinite(stamp_ms)):
+            return np.asarray((stamp_ms - m.clock_offset_ms) * 1e-3 - self.t0_ms * 1e-3)
+        return self.to_track_time(t_log_s, m)
+
+
+def rebuild(flog: FlightLog, s: Scenario | None) -> Flight:
+    q = flog.quadlink
+    if q is not None and q.world:
+        return _ours(flog, q, s)
+    return _theirs(flog, s)
+
+
+# ---------------------------------------------------------------------- quadlink's logs
+def _ours(flog: FlightLog, q: QuadlinkRecords, s: Scenario | None) -> Flight:
+    table = sorted(q.table)
+    if s is not None:
+        _check_table(table, s)
+    members = []
+    for index, name, role, sysid in table:
+        w = q.world.get(index)
+        v = flog.vehicles.get(sysid)
+        if w is None or v is None:
+            continue  # lost before the mission began: the log has nothing of it to measure
+        m = Member(index, name, role, sysid, v, w.origin_enu, w.clock_offset_ms, w.hover_throttle, w.weight_n)
+        t0 = w.t0_ms
+        _ticks(m, q, t0)
+        members.append(m)
+    t0_ms = next(iter(q.world.values())).t0_ms
+    f = Flight(flog, members, True, t0_ms)
+    if members and members[0].tick_log_t.size:
+        lead = members[0]
+        f.t0_log_s = float(lead.tick_log_t[0] - lead.track.t[0])
+    if s is not None and s.flight.sim is not None and members:
+        lead = members[0]
+        t0s = q.scenario_t0_ms.get(lead.sysid)
+        if t0s is not None:
+            f.scenario_offset_s = round(((t0s - lead.clock_offset_ms) * 1e-3 * 1000.0 - t0_ms) / 1000.0, 3)
+    return f
+
+
+def _check_table(table: list[tuple[int, str, str, int]], s: Scenario) -> None:
+    logged = {(name, role) for _i, name, role, _s in table}
+    config = {(v.name, v.role) for v in s.vehicles}
+    if logged != config:
+        show = ", ".join(f"{n} ({r})" for n, r in sorted(logged))
+        raise QuadlinkError(
+            f"{s.source}: vehicles: expected the log's vehicles ({show}), got "
+            + ", ".join(f"{n} ({r})" for n, r in sorted(config))
+        )
+
+
+def _ticks(m: Member, q: QuadlinkRecords, t0_ms: float) -> None:
+    """Each logged tick's reported state, found as the flight loop had it: its position is the
+    telemetry of the tick's stamp, its attitude the newest the loop had taken by then."""
+    sig = q.signals.get(m.index)
+    kin, att = m.log.kinematic, m.log.attitude
+    if sig is None or sig.t_s.size == 0 or kin.t_s.size == 0 or att.t_s.size == 0:
+        return
+    pos_rows = accepted(kin.stamp_ms, strict=True)
+    att_rows = accepted(att.stamp_ms, strict=False)
+    jp = np.searchsorted(kin.seq[pos_rows], sig.seq) - 1
+    ja = np.searchsorted(att.seq[att_rows], sig.seq) - 1
+    good = (jp >= 0) & (ja >= 0)
+    jp, ja = pos_rows[np.maximum(jp, 0)], att_rows[np.maximum(ja, 0)]
+    good &= kin.stamp_ms[jp] == sig.stamp_ms
+    rows = np.nonzero(good)[0]
+    m.tick_rows = rows
+    jp, ja = jp[rows], ja[rows]
+    m.tick_log_t = kin.t_s[jp]
+    m.att_rows, m.kin_rows = ja, jp
+    t = (kin.stamp_ms[jp] - m.clock_offset_ms) * 1e-3 - t0_ms * 1e-3
+    pos = m.origin_enu + kin.pos_local_enu[jp]
+    euler = att.euler_enu_flu[ja]
+    tilt = np.arccos(np.clip(np.cos(euler[:, 0]) * np.cos(euler[:, 1]), -1.0, 1.0))
+    vals = sig.values[rows]
+    eta_d = vals[:, _SIG["roll_d_rad"] : _SIG["yaw_d_rad"] + 1]
+    att_err = eta_d - euler
+    att_err[:, 2] = (att_err[:, 2] + math.pi) % (2 * math.pi) - math.pi
+    flags = vals[:, _SIG["flags"]].astype(np.int64)
+    tr = m.track
+    for k in range(rows.size):
+        tr.add(
+            float(t[k]),
+            pos[k],
+            kin.vel_enu[jp[k]],
+            float(euler[k, 2]),
+            float(tilt[k]),
+            int(flags[k]),
+            att_err[k],
+        )
+
+
+def accepted(stamp_ms: Array, strict: bool) -> NDArray[np.int64]:
+    """The samples the flight loop took: newer stamps only (positions: strictly newer)."""
+    if stamp_ms.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    before = np.maximum.accumulate(np.concatenate([[-np.inf], stamp_ms[:-1]]))
+    keep = stamp_ms > before if strict else stamp_ms >= before
+    return np.nonzero(keep)[0]
+
+
+# ---------------------------------------------------------------------- other logs
+def _theirs(flog: FlightLog, s: Scenario | None) -> Flight:
+    """A log quadlink did not fly: vehicles in system-id order, or as the config names them."""
+    vehicles = [v for _sysid, v in sorted(flog.vehicles.items()) if v.kinematic.t_s.size]
+    if not vehicles:
+        raise QuadlinkError(
+            f"{flog.paths[0]}: no vehicle in the log reports its position (LOCAL_POSITION_NED)"
+        )
+    named = _named(vehicles, s, flog)
+    origins = _origins(named, s, flog)
+    members = [Member(i, name, role, v.sysid, v, origins[i]) for i, (name, role, v) in enumerate(named)]
+    t_first = min(float(m.log.kinematic.t_s[0]) for m in members)
+    if s is None:
+        f = Flight(flog, members, False, None, t_first)
+        for m in members:
+            _all_samples(m, f.t0_log_s, -math.inf, math.inf)
+        return f
+    t0 = _first_following(members[0])
+    f = Flight(flog, members, True, None, t0 if t0 is not None else t_first)
+    for m in members:
+        lo, hi = _following_span(m)
+        _all_samples(m, f.t0_log_s, lo, hi)
+    return f
+
+
+def _named(
+    vehicles: list[VehicleLog], s: Scenario | None, flog: FlightLog
+) -> list[tuple[str, str, VehicleLog]]:
+    if s is None:
+        return [(f"sysid{v.sysid}", "vehicle", v) for v in vehicles]
+    by_sysid = {v.sysid: v for v in vehicles}
+    order = [c for c in s.vehicles if c.role == "leader"] + [c for c in s.vehicles if c.role != "leader"]
+    out = []
+    for k, c in enumerate(order):
+        sysid = c.sysid if c.sysid is not None else (vehicles[k].sysid if k < len(vehicles) else None)
+        v = by_sysid.get(sysid) if sysid is not None else None
+        if v is None:
+            have = ", ".join(str(x.sysid) for x in vehicles)
+            raise QuadlinkError(
+                f"{s.source}: vehicles.{c.name}.sysid: expected one of the log's system ids ({have}), "
+                f"got {sysid if sysid is not None else 'none left'} ({flog.paths[0]})"
+            )
+        out.append((c.name, c.role, v))
+    return out
+
+
+def _origins(named: list[tuple[str, str, VehicleLog]], s: Scenario | None, flog: FlightLog) -> list[Array]:
+    if s is not None and s.flight.world_frame == "offsets":
+        by_name = {c.name: c for c in s.vehicles}
+        return [np.array(by_name[n].origin_enu_m or (0.0, 0.0, 0.0), dtype=np.float64) for n, _r, _v in named]
+    homes = [v.home for _n, _r, v in named]
+    if any(h is None for h in homes):
+        if len(named) > 1:
+            missing = ", ".join(
+                f"sysid {v.sysid}" for (_n, _r, v), h in zip(named, homes, strict=True) if h is None
+            )
+            flog.problems.append(f"no HOME_POSITION from {missing}: every vehicle drawn from its own origin")
+        return [np.zeros(3) for _ in named]
+    origin = (s.flight.gps_origin if s is not None else None) or homes[0]
+    assert origin is not None
+    return [geodetic_to_enu(*h, origin) for h in homes if h is not None]
+
+
+def _first_following(m: Member) -> float | None:
+    for t, mode in m.log.modes:
+        if follows_setpoints_name(mode):
+            return t
+    return None
+
+
+def _following_span(m: Member) -> tuple[float, float]:
+    """From its first OFFBOARD/GUIDED to when it left it for good (the whole log if never)."""
+    spans = [(t, mode) for t, mode in m.log.modes]
+    start = _first_following(m)
+    if start is None:
+        return -math.inf, math.inf
+    end = math.inf
+    for t, mode in spans:
+        if t > start and not follows_setpoints_name(mode):
+            end = t
+    return start, end
+
+
+def _all_samples(m: Member, t0_log_s: float, lo: float, hi: float) -> None:
+    """Every position report in [lo, hi) of log time, with the attitude newest at it."""
+    kin, att = m.log.kinematic, m.log.attitude
+    keep = np.nonzero((kin.t_s >= lo) & (kin.t_s < hi))[0]
+    if keep.size == 0 or att.t_s.size == 0:
+        return
+    ja = np.clip(np.searchsorted(att.t_s, kin.t_s[keep], side="right") - 1, 0, att.t_s.size - 1)
+    euler = att.euler_enu_flu[ja]
+    tilt = np.arccos(np.clip(np.cos(euler[:, 0]) * np.cos(euler[:, 1]), -1.0, 1.0))
+    pos = m.origin_enu + kin.pos_local_enu[keep]
+    t = kin.t_s[keep] - t0_log_s
+    m.tick_rows = keep
+    m.tick_log_t = kin.t_s[keep]
+    m.att_rows, m.kin_rows = ja, keep
+    for k in range(keep.size):
+        m.track.add(
+            float(t[k]), pos[k], kin.vel_enu[keep[k]], float(euler[k, 2]), float(tilt[k]), 0, np.zeros(3)
+        )

@@ -186,7 +186,7 @@ def _leader_kin(f: Flight, lead: _State, seq: int) -> Kinematics | None:
     if lead.kin is not None and row == lead.kin_row:
         return lead.kin
     arows = lead.att_rows
-    ja = int(np.searchsorted(att.seq[arows], seq)) - 1
+    ja = int(np.searchsorted(att.seq[arows], _processed_at(m, row, seq))) - 1
     if ja < 0:
         return None
     roll, pitch, yaw = (float(x) for x in att.euler_enu_flu[arows[ja]])
@@ -195,6 +195,15 @@ def _leader_kin(f: Flight, lead: _State, seq: int) -> Kinematics | None:
     t = (float(kin.stamp_ms[row]) - m.clock_offset_ms) * 1e-3 - f.t0_ms * 1e-3
     pos = m.origin_enu + kin.pos_local_enu[row]
     return Kinematics(t, pos, kin.vel_enu[row].copy(), yaw, yaw_rate, np.zeros(3))
+
+
+def _processed_at(m: Member, row: int, before: int) -> int:
+    """When the flight loop took position report ``row``: the idle setpoint it answered it
+    with (sent before the mission, echoing its stamp), so that its attitude is the one the
+    loop had then, not a newer one; without such an answer, ``before``."""
+    kin, sent = m.log.kinematic, m.log.sent
+    after = np.nonzero((sent.seq > kin.seq[row]) & (sent.seq < before) & (sent.stamp_ms == kin.stamp_ms[row]))[0]
+    return int(sent.seq[after[0]]) if after.size else before
 
 
 def _finish(st: _State, row: int, t_act: float, cmd: Command) -> None:

@@ -1,0 +1,261 @@
+"""``quadlink replay`` on real logs: a formation flown with ``quadlink fly`` against sitl_mock
+(lossy, delayed links, so that the prediction, the schedule and the bias observer all act),
+replayed into the same metrics; the what-if giving back the flown setpoints; playback onto a
+real UDP socket; logs quadlink did not write; and damaged logs."""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import struct
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from pymavlink import mavutil
+
+from quadlink import cli
+from tests.flyhelp import fly, formation_config
+
+DURATION_S = 14.0  # the mission holds the take-off transient and the 10 s gust
+
+
+@pytest.fixture(scope="module")
+def flown(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """One faulty-link formation flight, shared by the tests that read its log."""
+    tmp = tmp_path_factory.mktemp("flown")
+    cfg = formation_config(tmp, sim={"faults": "loss=0.1,delay=0.02,jitter=0.01"}, gains="real-link")
+    code, doc = fly(cfg, tmp / "run", DURATION_S)
+    assert doc, "the flight wrote no metrics"
+    return {"config": cfg, "tlog": tmp / "run" / "flight.tlog", "metrics": doc, "code": code, "tmp": tmp}
+
+
+def _replay(*argv: str) -> tuple[int, dict[str, Any]]:
+    out = Path(argv[argv.index("--out") + 1])
+    code = cli.main(["replay", *argv])
+    path = out / "metrics.json"
+    return code, json.loads(path.read_text()) if path.exists() else {}
+
+
+def _numbers(a: Any, b: Any, path: str = "") -> Iterator[tuple[str, float, float]]:
+    """Every numeric leaf of a, beside b's at the same place (b must have the same shape)."""
+    if isinstance(a, dict):
+        assert set(a) <= set(b), (path, set(a) - set(b))
+        for k in a:
+            yield from _numbers(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, list):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            yield from _numbers(x, y, f"{path}[{i}]")
+    elif isinstance(a, bool) or a is None or isinstance(a, str):
+        assert a == b, (path, a, b)
+    else:
+        yield path, float(a), float(b)
+
+
+def test_replayed_metrics_equal_the_live_ones(flown: dict[str, Any], tmp_path: Path) -> None:
+    code, doc = _replay(str(flown["tlog"]), "--config", str(flown["config"]), "--out", str(tmp_path / "r"))
+    assert code == 0
+    live = flown["metrics"]
+    assert doc["events_s"] == live["events_s"] and doc["duration_s"] == pytest.approx(live["duration_s"])
+    assert set(doc["vehicles"]) == set(live["vehicles"]) and len(live["vehicles"]) == 7
+    leaves = list(_numbers(live["vehicles"], doc["vehicles"]))
+    assert len(leaves) > 120  # rms, steady, max, tilt, limits, events, attitude: per vehicle
+    worst = max(leaves, key=lambda p: abs(p[1] - p[2]))
+    assert abs(worst[1] - worst[2]) <= 1e-6, worst
+    # beyond the shape: the link and the modes, on the flight's clock
+    link = doc["link"]["leader"]
+    # 50 Hz sent, 10 % lost each way: about 45 Hz of telemetry arrive, and as many setpoints leave
+    assert 42.0 < link["telemetry"]["rate_hz"] < 48.0
+    assert 38.0 < link["setpoints"]["rate_hz"] < 48.0
+    # on the vehicle's clock: in OFFBOARD through the mission (and before it, while a lost
+    # COMMAND_ACK of another vehicle was retried), then landing
+    modes = doc["modes_s"]["leader"]
+    assert modes["OFFBOARD"] >= DURATION_S - 0.5 and modes["AUTO.LAND"] > 0.5, modes
+    for name in ("index.html", "trajectory_3d.png", "errors.png", "attitude.png", "modes.png"):
+        assert (tmp_path / "r" / name).stat().st_size > 1000, name
+    html = (tmp_path / "r" / "index.html").read_text()
+    assert "follower6" in html and "errors.png" in html
+
+
+def test_without_the_config_the_logs_own_reference_is_used(flown: dict[str, Any], tmp_path: Path) -> None:
+    code, doc = _replay(str(flown["tlog"]), "--out", str(tmp_path / "r"))
+    assert code == 0
+    live = flown["metrics"]["vehicles"]
+    for name, v in doc["vehicles"].items():
+        assert v["errors_from"].startswith("the log's own reference")
+        # float32 positions of a few metres: micrometres; the followers' desired positions
+        # are the tick's prediction of the leader, which the lockstep flight has exactly
+        assert v["steady_mean_norm_m"] == pytest.approx(live[name]["steady_mean_norm_m"], abs=2e-5), name
+
+
+def test_what_if_with_the_flown_gains_gives_back_the_flown_setpoints(
+    flown: dict[str, Any], tmp_path: Path
+) -> None:
+    gains = tmp_path / "same.yaml"
+    gains.write_text("gains: real-link\n")
+    out = tmp_path / "r"
+    code, doc = _replay(
+        str(flown["tlog"]), "--config", str(flown["config"]), "--out", str(out), "--what-if", str(gains)
+    )
+    assert code == 0
+    ticks = {name: v["samples"] for name, v in flown["metrics"]["vehicles"].items()}
+    for name, v in doc["what_if"]["vehicles"].items():
+        assert v["compared"] == v["ticks"] >= ticks[name] - 1, name  # every tick re-run
+        # the logged setpoints are float32: rounding is ~1e-7 of the value
+        assert max(v["max_abs_rad"]) < 1e-6 and v["thrust_max_abs"] < 1e-6, (name, v)
+    assert (out / "whatif.png").stat().st_size > 1000
+
+
+def test_what_if_with_other_gains_changes_only_what_they_act_on(
+    flown: dict[str, Any], tmp_path: Path
+) -> None:
+    gains = tmp_path / "soft.yaml"
+    gains.write_text("gains:\n  profile: real-link\n  formation:\n    mu: [12, 12, 6]\n    k: [5, 3, 5]\n")
+    code, doc = _replay(
+        str(flown["tlog"]),
+        "--config",
+        str(flown["config"]),
+        "--out",
+        str(tmp_path / "r"),
+        "--what-if",
+        str(gains),
+    )
+    assert code == 0
+    v = doc["what_if"]["vehicles"]
+    assert max(v["leader"]["max_abs_rad"]) < 1e-6  # the ISMC gains do not touch the leader's RISE
+    for i in range(1, 7):
+        assert max(v[f"follower{i}"]["max_abs_rad"]) > math.radians(0.1), v[f"follower{i}"]
+
+
+def test_what_if_needs_the_config(
+    flown: dict[str, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    gains = tmp_path / "g.yaml"
+    gains.write_text("gains: paper\n")
+    code, _ = _replay(str(flown["tlog"]), "--out", str(tmp_path / "r"), "--what-if", str(gains))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and err[-1].startswith("quadlink: error: --what-if") and "--config" in err[-1]
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def test_playback_onto_a_link_as_a_user_runs_it(flown: dict[str, Any]) -> None:
+    """``quadlink replay LOG --play udpout:...`` in a subprocess; a pymavlink listener sees the
+    vehicles' messages again, and none of what quadlink itself sent or logged."""
+    log = mavutil.mavlink_connection(str(flown["tlog"]), dialect="ardupilotmega")
+    expected: dict[str, int] = {}
+    while (m := log.recv_match()) is not None:
+        if m.get_srcSystem() in range(1, 8):
+            expected[m.get_type()] = expected.get(m.get_type(), 0) + 1
+    log.close()
+    port = _free_udp_port()
+    listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="ardupilotmega")
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "quadlink",
+            "replay",
+            str(flown["tlog"]),
+            "--play",
+            f"udpout:127.0.0.1:{port}",
+            "--speed",
+            "4",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    got: dict[str, int] = {}
+    sources: set[int] = set()
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            m = listener.recv_match(blocking=True, timeout=0.2)
+            if m is None:
+                if proc.poll() is not None:
+                    break
+                continue
+            got[m.get_type()] = got.get(m.get_type(), 0) + 1
+            sources.add(m.get_srcSystem())
+        out, err = proc.communicate(timeout=30)
+    finally:
+        proc.kill()
+        listener.close()
+    assert proc.returncode == 0, err[-2000:]
+    assert "OK: played" in out
+    assert sources == set(range(1, 8))
+    assert "SET_ATTITUDE_TARGET" not in got and "DEBUG_FLOAT_ARRAY" not in got
+    # loopback UDP may drop a few under load; the stream is the log's
+    for kind in ("HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"):
+        assert got.get(kind, 0) >= 0.98 * expected[kind], (kind, got.get(kind), expected[kind])
+
+
+# ---------------------------------------------------------------------- damaged logs
+def _records(path: Path) -> list[bytes]:
+    """The tlog's records as they are (8-byte stamp + packet), by walking its framing."""
+    data = path.read_bytes()
+    out, i = [], 0
+    while i + 10 <= len(data):
+        magic, n = data[i + 8], data[i + 9]
+        size = 8 + (12 + n + (13 if data[i + 10] & 1 else 0) if magic == 0xFD else 8 + n)
+        out.append(data[i : i + size])
+        i += size
+    return out
+
+
+def test_a_damaged_log_is_read_as_far_as_it_goes(
+    flown: dict[str, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    recs = _records(flown["tlog"])
+    half = len(recs) // 2
+    bad = bytearray(b"".join(recs[:half]))
+    bad[len(bad) // 3 + 20] ^= 0xFF  # a flipped byte: one bad CRC (or a broken frame)
+    bad += b"\x00garbage that is not MAVLink\xfd\x09"  # noise between records
+    stamp = struct.unpack(">Q", recs[half][:8])[0]
+    bad += struct.pack(">Q", stamp - 5_000_000) + recs[half][8:]  # the clock jumps back 5 s
+    # sysid 3 vanishes for the second half of what is left
+    rest = [r for r in recs[half + 1 :] if not (r[8] == 0xFD and r[13] == 3)]
+    bad += b"".join(rest)
+    bad += recs[-1][: len(recs[-1]) // 2]  # and the file ends mid-record
+    path = tmp_path / "damaged.tlog"
+    path.write_bytes(bytes(bad))
+    code, doc = _replay(str(path), "--config", str(flown["config"]), "--out", str(tmp_path / "r"))
+    assert code == 0
+    problems = " | ".join(doc["log_problems"])
+    for word in ("bad CRC", "garbage skipped", "the log was cut", "stamped earlier"):
+        assert word in problems, (word, problems)
+    assert doc["link"]["follower2"]["vanished_at_s"] is not None
+    assert doc["link"]["follower1"]["vanished_at_s"] is None
+    assert doc["vehicles"]["leader"]["samples"] > 0.9 * flown["metrics"]["vehicles"]["leader"]["samples"]
+    assert "warning:" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("content", "words"),
+    [(b"", "empty"), (b"name: formation\nduration_s: 10\n" * 50, "not a MAVLink telemetry log")],
+)
+def test_a_file_that_is_not_a_log_is_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], content: bytes, words: str
+) -> None:
+    path = tmp_path / "not.tlog"
+    path.write_bytes(content)
+    code = cli.main(["replay", str(path), "--out", str(tmp_path / "r")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("quadlink: error: ") and words in err[0], err
+
+
+def test_a_missing_log_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code = cli.main(["replay", str(tmp_path / "nope.tlog"), "--out", str(tmp_path / "r")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "nope.tlog" in err[0]

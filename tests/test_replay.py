@@ -12,6 +12,7 @@ import struct
 import subprocess
 import sys
 import time
+from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -143,62 +144,46 @@ def test_what_if_needs_the_config(
     assert code == 2 and err[-1].startswith("quadlink: error: --what-if") and "--config" in err[-1]
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def test_playback_onto_a_link_as_a_user_runs_it(flown: dict[str, Any]) -> None:
-    """``quadlink replay LOG --play udpout:...`` in a subprocess; a pymavlink listener sees the
-    vehicles' messages again, and none of what quadlink itself sent or logged."""
+    """``quadlink replay LOG --play udpout:...`` in a subprocess: a UDP socket receives the
+    vehicles' packets byte for byte, and none of what quadlink itself sent or logged."""
     log = mavutil.mavlink_connection(str(flown["tlog"]), dialect="ardupilotmega")
-    expected: dict[str, int] = {}
+    expected: Counter[bytes] = Counter()
     while (m := log.recv_match()) is not None:
         if m.get_srcSystem() in range(1, 8):
-            expected[m.get_type()] = expected.get(m.get_type(), 0) + 1
+            expected[bytes(m.get_msgbuf())] += 1
     log.close()
-    port = _free_udp_port()
-    listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="ardupilotmega")
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)  # a burst must not overflow it
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.2)
+    port = sock.getsockname()[1]
+    argv = [sys.executable, "-m", "quadlink", "replay", str(flown["tlog"]), "--speed", "4"]
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "quadlink",
-            "replay",
-            str(flown["tlog"]),
-            "--play",
-            f"udpout:127.0.0.1:{port}",
-            "--speed",
-            "4",
-        ],
+        [*argv, "--play", f"udpout:127.0.0.1:{port}"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
-    got: dict[str, int] = {}
-    sources: set[int] = set()
+    got: Counter[bytes] = Counter()
+    started = time.monotonic()
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            m = listener.recv_match(blocking=True, timeout=0.2)
-            if m is None:
+        while time.monotonic() - started < 120:
+            try:
+                got[sock.recv(65535)] += 1
+            except TimeoutError:
                 if proc.poll() is not None:
                     break
-                continue
-            got[m.get_type()] = got.get(m.get_type(), 0) + 1
-            sources.add(m.get_srcSystem())
         out, err = proc.communicate(timeout=30)
     finally:
         proc.kill()
-        listener.close()
+        sock.close()
     assert proc.returncode == 0, err[-2000:]
     assert "OK: played" in out
-    assert sources == set(range(1, 8))
-    assert "SET_ATTITUDE_TARGET" not in got and "DEBUG_FLOAT_ARRAY" not in got
-    # loopback UDP may drop a few under load; the stream is the log's
-    for kind in ("HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE_QUATERNION"):
-        assert got.get(kind, 0) >= 0.98 * expected[kind], (kind, got.get(kind), expected[kind])
+    assert {p[5] for p in got} == set(range(1, 8))  # MAVLink 2 header: sysid
+    missing, extra = expected - got, got - expected
+    assert not extra, list(extra)[:3]
+    assert sum(missing.values()) <= 0.001 * sum(expected.values()), sum(missing.values())
 
 
 # ---------------------------------------------------------------------- damaged logs

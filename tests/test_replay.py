@@ -17,6 +17,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from pymavlink import mavutil
 
@@ -244,3 +245,49 @@ def test_a_missing_log_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture
     code = cli.main(["replay", str(tmp_path / "nope.tlog"), "--out", str(tmp_path / "r")])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "nope.tlog" in err[0]
+
+
+# ---------------------------------------------------------------------- logs quadlink did not write
+def test_a_log_pymavlink_wrote_while_a_plain_client_flew(tmp_path: Path) -> None:
+    """pymavlink's own tlog writer (``setup_logfile``: it logs what a TCP link receives) on a
+    plain script flying an ArduPilot-personality sitl_mock vehicle; replayed without a config."""
+    from sitl_client import Client, quat_ned
+
+    from quadlink.replay.load import read_logs
+    from quadlink.replay.rebuild import rebuild
+    from sitl_mock.harness import free_base_port, running_fleet
+    from sitl_mock.server import FleetConfig
+
+    path = tmp_path / "script.tlog"
+    base = free_base_port(1, "ardupilot")
+    with running_fleet(FleetConfig(n=1, personality="ardupilot", base_port=base, speedup=4.0)):
+        c = Client(f"tcp:127.0.0.1:{base}")
+        try:
+            c.conn.setup_logfile(str(path))
+            c.wait("HEARTBEAT")
+            assert c.ap_mode(4) == 0 and c.param_set("GUID_OPTIONS", 8) == 8 and c.arm() == 0
+            c.stream(quat_ned(0.0, 0.0, 0.0), 0.42, 0.6)  # climb
+            c.stream(quat_ned(0.05, 0.0, 0.3), 0.36, 0.4)  # a little roll, turned
+            last = c.latest["LOCAL_POSITION_NED"]
+            assert c.ap_mode(9) == 0
+            c.wait("STATUSTEXT", lambda m: "disarmed" in m.text, timeout=30)
+            c.pump(0.3)
+        finally:
+            c.conn.logfile.close()
+            c.close()
+    code, doc = _replay(str(path), "--out", str(tmp_path / "r"))
+    assert code == 0
+    v = doc["vehicles"]["sysid1"]
+    assert v["role"] == "vehicle" and "steady_mean_norm_m" not in v  # no reference without a config
+    link = doc["link"]["sysid1"]
+    assert link["autopilot"] == "ardupilot" and link["telemetry"]["rate_hz"] > 20.0 and link["gaps"] == []
+    modes = doc["modes_s"]["sysid1"]
+    assert modes["GUIDED"] > 0.5 and modes["LAND"] > 0.5 and modes["(armed)"] > 2.0, modes
+    for name in ("trajectory_3d.png", "position.png", "attitude.png", "modes.png", "index.html"):
+        assert (tmp_path / "r" / name).exists(), name
+    # frames: the replayed track is the client's NED telemetry turned into ENU
+    f = rebuild(read_logs([path]), None)
+    kin = f.members[0].log.kinematic
+    k = int(np.nonzero(kin.stamp_ms == last.time_boot_ms)[0][0])
+    assert kin.pos_local_enu[k] == pytest.approx([last.y, last.x, -last.z], abs=1e-6)
+    assert max(p[2] for p in f.members[0].track.pos) > 0.3  # it climbed: z is up

@@ -11,6 +11,7 @@ setpoints (OFFBOARD / GUIDED).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -57,6 +58,7 @@ class Flight:
     t0_ms: float | None = None  # quadlink logs: mission start on the fleet clock
     t0_log_s: float = 0.0  # the log time of track time 0 (quadlink logs: of the first tick)
     scenario_offset_s: float = 0.0
+    alignment_s: float | None = None  # other logs with a config: the fitted shift of mission time 0
 
     def to_track_time(self, t_log_s: Array, m: Member | None = None) -> Array:
         """Log times [s] on the tracks' clock. A quadlink log is stamped in wall time, and a
@@ -193,14 +195,93 @@ def _theirs(flog: FlightLog, s: Scenario | None) -> Flight:
     if s is None:
         f = Flight(flog, members, False, None, t_first)
         for m in members:
-            _all_samples(m, f.t0_log_s, -math.inf, math.inf)
+            _all_samples(f, m, -math.inf, math.inf)
         return f
     t0 = _first_following(members[0])
     f = Flight(flog, members, True, None, t0 if t0 is not None else t_first)
+    if _stamped(members):
+        _fleet_clock(f, f.t0_log_s)
     for m in members:
         lo, hi = _following_span(m)
-        _all_samples(m, f.t0_log_s, lo, hi)
+        _all_samples(f, m, lo, hi)
+    _align(f, s)
     return f
+
+
+ALIGN_WINDOW_S = 5.0  # how far the mission's start may be from the leader's first OFFBOARD
+
+
+def _align(f: Flight, s: Scenario) -> None:
+    """Mission time 0 of a log quadlink did not fly, fitted: the shift within
+    +-ALIGN_WINDOW_S of the leader's first OFFBOARD/GUIDED (a heartbeat, 1 Hz, and the switch
+    may come well before the mission) that best fits the leader's track to the reference and
+    the followers' to their slots, least squares, in two passes (50 ms, then 1 ms)."""
+    lead = f.members[0].track
+    if len(lead.t) < 10:
+        return
+    cost = _alignment_cost(f, s)
+    coarse = np.arange(-ALIGN_WINDOW_S, ALIGN_WINDOW_S + 1e-9, 0.05)
+    best = float(coarse[int(np.argmin([cost(d) for d in coarse]))])
+    fine = np.arange(best - 0.05, best + 0.05 + 1e-9, 0.001)
+    delta = float(fine[int(np.argmin([cost(d) for d in fine]))])
+    for m in f.members:
+        m.track.t = [t - delta for t in m.track.t]
+    f.t0_log_s += delta
+    if f.t0_ms is not None:
+        f.t0_ms += delta * 1000.0
+    f.alignment_s = delta
+
+
+def _alignment_cost(f: Flight, s: Scenario) -> Callable[[float], float]:
+    """cost(delta): the mean square of every error with mission time t - delta [m^2]."""
+    lead = f.members[0].track
+    lt = np.array(lead.t)
+    lpos, lvel, lyaw = np.array(lead.pos), np.array(lead.vel), np.array(lead.yaw)
+    rows = []
+    for m in f.members[1:]:
+        t = np.array(m.track.t)
+        j = np.searchsorted(lt, t, side="right") - 1
+        ok = j >= 0
+        if np.any(ok):
+            at = lpos[j[ok]] + lvel[j[ok]] * (t[ok] - lt[j[ok]])[:, None]
+            rows.append((m.index - 1, t[ok], at, lyaw[j[ok]], np.array(m.track.pos)[ok]))
+    shift = np.array([0.0, 0.0, s.flight.takeoff_altitude_m]) if s.flight.start == "takeoff" else np.zeros(3)
+
+    def cost(delta: float) -> float:
+        total = float(np.mean(np.sum((s.reference(lt - delta).pos + shift - lpos) ** 2, axis=1)))
+        for slot, t, at, yaw, pos in rows:
+            off = s.formation.offsets(t - delta)[0][:, slot]
+            c, sn = np.cos(yaw), np.sin(yaw)
+            slot_pos = at + np.stack(
+                [c * off[:, 0] - sn * off[:, 1], sn * off[:, 0] + c * off[:, 1], off[:, 2]], 1
+            )
+            total += float(np.mean(np.sum((slot_pos - pos) ** 2, axis=1)))
+        return total
+
+    return cost
+
+
+def _stamped(members: list[Member]) -> bool:
+    return all(
+        m.log.kinematic.stamp_ms.size and np.all(np.isfinite(m.log.kinematic.stamp_ms)) for m in members
+    )
+
+
+def _fleet_clock(f: Flight, t0_log_s: float) -> None:
+    """The mission clock on the vehicles' own stamps, as ``quadlink fly`` keeps it: each
+    vehicle's clock against the leader's from reports logged together (the median of their
+    differences before the mission, or over the whole log), and mission time 0 the leader's
+    stamp when it first followed setpoints."""
+    lead = f.members[0].log.kinematic
+    for m in f.members[1:]:
+        kin = m.log.kinematic
+        j = np.searchsorted(lead.t_s, kin.t_s, side="right") - 1
+        ok = j >= 0
+        before = ok & (kin.t_s < t0_log_s)
+        use = before if np.count_nonzero(before) >= 8 else ok
+        if np.any(use):
+            m.clock_offset_ms = float(np.median(kin.stamp_ms[use] - lead.stamp_ms[j[use]]))
+    f.t0_ms = float(np.interp(t0_log_s, lead.t_s, lead.stamp_ms))
 
 
 def _named(
@@ -258,10 +339,14 @@ def _following_span(m: Member) -> tuple[float, float]:
     for t, mode in spans:
         if t > start and not follows_setpoints_name(mode):
             end = t
+            break
+    sent = m.log.sent.t_s
+    if sent.size and start <= sent[-1] < end:
+        end = float(sent[-1]) + 1e-6  # the mode shows on the next heartbeat; the setpoints stop at once
     return start, end
 
 
-def _all_samples(m: Member, t0_log_s: float, lo: float, hi: float) -> None:
+def _all_samples(f: Flight, m: Member, lo: float, hi: float) -> None:
     """Every position report in [lo, hi) of log time, with the attitude newest at it."""
     kin, att = m.log.kinematic, m.log.attitude
     keep = np.nonzero((kin.t_s >= lo) & (kin.t_s < hi))[0]
@@ -271,7 +356,7 @@ def _all_samples(m: Member, t0_log_s: float, lo: float, hi: float) -> None:
     euler = att.euler_enu_flu[ja]
     tilt = np.arccos(np.clip(np.cos(euler[:, 0]) * np.cos(euler[:, 1]), -1.0, 1.0))
     pos = m.origin_enu + kin.pos_local_enu[keep]
-    t = kin.t_s[keep] - t0_log_s
+    t = f.sample_time(m, kin.t_s[keep], kin.stamp_ms[keep])
     m.tick_rows = keep
     m.tick_log_t = kin.t_s[keep]
     m.att_rows, m.kin_rows = ja, keep

@@ -134,6 +134,8 @@ def start(s: Scenario, out: Path, progress: Any = None) -> EmbeddedFleet:
     ]
     if sim.lockstep:
         cmd.append("--lockstep")
+    if sim.onboard_log:
+        cmd += ["--onboard-log", str(out / "onboard")]  # the vehicles' own logs, as autopilots keep them
     log = open(log_path, "wb", buffering=0)  # noqa: SIM115 - the child writes it; closed below
     try:
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)

@@ -52,6 +52,7 @@ class SimConfig:
     lockstep_timeout_s: float = 3.0  # generous: a busy machine must not break the lockstep
     noise_position_m: float = 0.0
     noise_attitude_rad: float = 0.0
+    onboard_log: bool = False  # each vehicle also writes its own log (PX4 .ulg / ArduPilot .bin)
 
 
 @dataclass(frozen=True)
@@ -157,6 +158,7 @@ def _sim(root: Node) -> SimConfig | None:
         lockstep_timeout_s=s.number("lockstep_timeout_s", 3.0, positive=True),
         noise_position_m=s.number("noise_position_m", 0.0, minimum=0.0),
         noise_attitude_rad=s.number("noise_attitude_rad", 0.0, minimum=0.0),
+        onboard_log=s.boolean("onboard_log", False),
     )
     if not isinstance(cfg.faults, str):
         s.fail(s.key("faults"), f"expected a fault spec such as 'loss=0.1,delay=0.02', got {cfg.faults!r}")

@@ -56,6 +56,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds"
     )
     ap.add_argument(
+        "--onboard-log",
+        metavar="DIR",
+        help="write each vehicle's onboard log into DIR, as the autopilot would: vehicle<N>.ulg "
+        "(px4, a ULog) or vehicle<N>.bin (ardupilot, a dataflash log), N its system id",
+    )
+    ap.add_argument(
         "--parent", type=int, default=None, metavar="PID", help="stop when process PID exits (embedded use)"
     )
     return ap
@@ -99,6 +105,8 @@ def config_from_args(args: argparse.Namespace) -> Any:
             raise QuadlinkError(f"--faults: {exc}") from None
     if args.companion:
         kw["companion"] = args.companion
+    if args.onboard_log:
+        kw["onboard_log"] = args.onboard_log
     if not args.lockstep_timeout > 0:
         raise QuadlinkError(f"--lockstep-timeout: expected seconds > 0, got {args.lockstep_timeout}")
     base_port = None
@@ -175,6 +183,8 @@ def main(argv: list[str] | None = None) -> int:
             print(line, flush=True)
         default_base = 5760 if cfg.personality == "ardupilot" else 14540
         print(f"sitl-mock: base port {cfg.base_port or default_base}", flush=True)
+        if cfg.onboard_log is not None:
+            print(f"sitl-mock: onboard logs in {cfg.onboard_log}", flush=True)
         print("sitl-mock: ready", flush=True)
         fleet.run(_stopper(stopping, args.parent), duration_s=args.duration)
         print(f"sitl-mock: stopped at t = {fleet.t:.2f} s", flush=True)

@@ -19,6 +19,8 @@ A small YAML file, every key optional::
       start: boot           # boot | offboard: times (and the faults' cut windows) count from
                             # when the whole fleet is offboard
     airframe: {mass_kg: 0.65, rotors_reversible: false, ...}   # quadlink's airframe keys
+    onboard_log: logs/      # each vehicle's PX4 ULog / ArduPilot .bin here (--onboard-log);
+                            # a relative folder is taken from the scenario file's folder
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ _KEYS = {
     "faults",
     "disturbances",
     "airframe",
+    "onboard_log",
 }
 _AIRFRAME = {
     "mass_kg": "mass",
@@ -134,6 +137,11 @@ def load(path: str | Path, n: int | None) -> dict[str, Any]:
         out["loads_start"] = start
     if "airframe" in data:
         out["airframe"] = _airframe(source, data["airframe"] or {})
+    if "onboard_log" in data:
+        folder = data["onboard_log"]
+        if not isinstance(folder, str) or not folder:
+            _fail(source, "onboard_log", f"expected a folder, got {folder!r}")
+        out["onboard_log"] = str(Path(path).parent / folder)  # an absolute folder stays as it is
     return out
 
 

@@ -22,6 +22,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from quadlink.control.gains import PAPER
+from quadlink.errors import QuadlinkError
 
 from . import frames
 from .autopilot import (
@@ -38,6 +39,7 @@ from .disturbances import Loads
 from .dynamics import GRAVITY, Airframe, plant_params
 from .faults import NONE, Faults, FaultyPipe
 from .links import TcpServerLink, UdpLink
+from .onboardlog import OnboardLogs
 from .vehicle import (
     ATTITUDE,
     CLIMB_RATE,
@@ -103,6 +105,7 @@ class FleetConfig:
     noise_att_rad: float = 0.0
     seed: int = 1
     airframe: Airframe = field(default_factory=Airframe)
+    onboard_log: str | None = None  # folder for each vehicle's onboard log (sitl_mock.onboardlog)
 
     def gcs_port(self) -> int:
         """Where every PX4 vehicle's ground-station link sends: P + 10 (PX4 SITL's 14550). With
@@ -250,6 +253,7 @@ class Fleet:
         self.loads_t0: float | None = 0.0 if cfg.loads_start == "boot" else None
         personality = PERSONALITIES[cfg.personality]()
         self.autopilots = [Autopilot(i, personality, self.spawn[i], float(self.weight[i])) for i in range(n)]
+        self.onboard: OnboardLogs | None = None  # opened last, once the ports are bound
         self.links: list[VehicleLink] = []
         try:
             for i in range(n):
@@ -261,6 +265,7 @@ class Fleet:
             for v in self.links:
                 v.up.cut_origin = v.down.cut_origin = None
         self.rng = np.random.default_rng([cfg.seed, 99])
+        self._noise: np.ndarray | None = None  # this tick's estimator noise, (vehicles, 5), unit normal
         self.t = 0.0
         self.steps = 0
         self.h = 1.0 / cfg.physics_hz
@@ -283,6 +288,12 @@ class Fleet:
         self._after_ack: list[bytes] = []
         # Compile (or load) the physics kernels now, not inside the first paced tick.
         advance(0.0, 0, self.h, self.state, self.companion, self.pos_gains, self.plant, self.loads)
+        if cfg.onboard_log is not None:
+            try:
+                self.onboard = OnboardLogs(cfg.onboard_log, self)
+            except QuadlinkError:
+                self.close()  # release the ports
+                raise
 
     # ------------------------------------------------------------------ lifecycle
     def endpoints(self) -> list[str]:
@@ -292,6 +303,8 @@ class Fleet:
         for v in self.links:
             for link in v.links:
                 link.close()
+        if self.onboard is not None:
+            self.onboard.close()
 
     def __enter__(self) -> Fleet:
         return self
@@ -393,6 +406,12 @@ class Fleet:
         self.steps += self.steps_per_tick
         self.t = self.steps * self.h
         self.ticks += 1
+        if self.cfg.noise_pos_m or self.cfg.noise_att_rad:
+            # One draw per vehicle and tick, whoever reads the estimate (telemetry at any rate,
+            # the onboard log): the noise sequence does not depend on who asks.
+            self._noise = self.rng.normal(0.0, 1.0, size=(len(self.autopilots), 5))
+        if self.onboard is not None:  # before the telemetry, which clears the status texts
+            self.onboard.tick(self)
         self._send_telemetry()
 
     def _loads_now(self) -> tuple[Loads, float]:
@@ -734,13 +753,15 @@ class Fleet:
             return cached[1]
         x = self.state.x[i]
         px, py, pz = (float(c) for c in x[0:3] - self.spawn[i])
+        noise = self._noise[i] if self._noise is not None else np.zeros(5)
         if self.cfg.noise_pos_m:
-            px, py, pz = (c + float(self.rng.normal(0.0, self.cfg.noise_pos_m)) for c in (px, py, pz))
+            px, py, pz = (c + float(noise[k]) * self.cfg.noise_pos_m for k, c in enumerate((px, py, pz)))
         roll, pitch, yaw = frames.euler_enu_flu_to_ned_frd(float(x[6]), float(x[7]), float(x[8]))
         if not (abs(roll) <= math.pi and abs(pitch) <= math.pi / 2):  # after a flip: canonical angles
             roll, pitch, yaw = frames.euler_of(frames.rot_zyx(roll, pitch, yaw))
         if self.cfg.noise_att_rad:
-            roll, pitch = (a + float(self.rng.normal(0.0, self.cfg.noise_att_rad)) for a in (roll, pitch))
+            sd = self.cfg.noise_att_rad
+            roll, pitch = roll + float(noise[3]) * sd, pitch + float(noise[4]) * sd
         p, q, r = frames.body_rates_flu(float(x[6]), float(x[7]), x[9:12])
         kin = _Kin(
             pos_ned=(py, px, -pz),

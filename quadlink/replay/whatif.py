@@ -202,7 +202,9 @@ def _processed_at(m: Member, row: int, before: int) -> int:
     with (sent before the mission, echoing its stamp), so that its attitude is the one the
     loop had then, not a newer one; without such an answer, ``before``."""
     kin, sent = m.log.kinematic, m.log.sent
-    after = np.nonzero((sent.seq > kin.seq[row]) & (sent.seq < before) & (sent.stamp_ms == kin.stamp_ms[row]))[0]
+    after = np.nonzero(
+        (sent.seq > kin.seq[row]) & (sent.seq < before) & (sent.stamp_ms == kin.stamp_ms[row])
+    )[0]
     return int(sent.seq[after[0]]) if after.size else before
 
 

@@ -291,3 +291,28 @@ def test_a_log_pymavlink_wrote_while_a_plain_client_flew(tmp_path: Path) -> None
     k = int(np.nonzero(kin.stamp_ms == last.time_boot_ms)[0][0])
     assert kin.pos_local_enu[k] == pytest.approx([last.y, last.x, -last.z], abs=1e-6)
     assert max(p[2] for p in f.members[0].track.pos) > 0.3  # it climbed: z is up
+
+
+@pytest.mark.parametrize(("personality", "suffix"), [("px4", "ulg"), ("ardupilot", "bin")])
+def test_the_vehicles_own_logs_give_the_formation_metrics(
+    tmp_path: Path, personality: str, suffix: str
+) -> None:
+    """The fleet's onboard logs (PX4 ULog, ArduPilot dataflash: one vehicle each, read
+    together) measured against the config: close to what the flight measured live. Not equal:
+    they hold every 50 Hz state, not just the ticks, and their mission clock is fitted."""
+    cfg = formation_config(tmp_path, sim={"personality": personality, "onboard_log": True})
+    code, live = fly(cfg, tmp_path / "run", DURATION_S)
+    assert code == 0
+    logs = sorted((tmp_path / "run" / "onboard").glob(f"vehicle*.{suffix}"))
+    assert len(logs) == 7
+    code, doc = _replay(*map(str, logs), "--config", str(cfg), "--out", str(tmp_path / "r"))
+    assert code == 0
+    assert doc["log_format"] == ("ulog" if suffix == "ulg" else "dataflash")
+    lead, lead_live = doc["vehicles"]["leader"], live["vehicles"]["leader"]
+    assert lead["steady_mean_norm_m"] < 5e-3 and lead_live["steady_mean_norm_m"] < 5e-3
+    for i in range(1, 7):
+        v, w = doc["vehicles"][f"follower{i}"], live["vehicles"][f"follower{i}"]
+        peak, peak_live = v["events"][0]["peak_norm_m"], w["events"][0]["peak_norm_m"]
+        assert peak == pytest.approx(peak_live, rel=0.15), (i, peak, peak_live)
+    following = "OFFBOARD" if personality == "px4" else "GUIDED"
+    assert doc["modes_s"]["leader"][following] >= DURATION_S - 0.5

@@ -206,7 +206,8 @@ def test_a_damaged_log_is_read_as_far_as_it_goes(
     recs = _records(flown["tlog"])
     half = len(recs) // 2
     bad = bytearray(b"".join(recs[:half]))
-    bad[len(bad) // 3 + 20] ^= 0xFF  # a flipped byte: one bad CRC (or a broken frame)
+    k = next(i for i in range(half // 3, half) if recs[i][8] == 0xFD and recs[i][9] > 4)
+    bad[sum(map(len, recs[:k])) + 8 + 12] ^= 0xFF  # a flipped payload byte: one bad CRC
     bad += b"\x00garbage that is not MAVLink\xfd\x09"  # noise between records
     stamp = struct.unpack(">Q", recs[half][:8])[0]
     bad += struct.pack(">Q", stamp - 5_000_000) + recs[half][8:]  # the clock jumps back 5 s

@@ -38,6 +38,10 @@ def run(
     def log(msg: str) -> None:
         print(msg, file=sys.stderr)
 
+    def step(msg: str) -> None:
+        if not quiet:
+            log(msg)
+
     s = load_scenario(config) if config else None
     gains = load_gains(what_if_path) if what_if_path else None
     if what_if_path and s is None:
@@ -56,11 +60,12 @@ def run(
     if play is not None:
         return _play(flog, play, speed, quiet, log)
     _make_dir(out)
+    log(f"quadlink replay: writing to {out}/")
     f = rebuild(flog, s)
     doc = measure.metrics(f, s)
     extra_tables = {"link": measure.link_rows(doc), "modes [s]": measure.mode_rows(doc)}
     if gains is not None and s is not None:
-        doc["what_if"] = _what_if(f, s, gains, what_if_path or "", out, log)
+        doc["what_if"] = _what_if(f, s, gains, what_if_path or "", out, log, quiet)
         extra_tables["what-if"] = whatif.summary_rows(doc["what_if"]["vehicles"])
     _write_json(out / "metrics.json", doc)
     table = summary_rows(doc) if _has_errors(doc) else track_rows(f)
@@ -68,6 +73,7 @@ def run(
     for name, rows in extra_tables.items():
         print(f"\n{name}:")
         print(format_table(rows))
+    step("quadlink replay: drawing the figures")
     view = _view(f, s, doc)
     from .figures import draw
     from .html import write_index
@@ -173,10 +179,22 @@ def _errors(f: Flight, s: Scenario | None, m: Member) -> tuple[np.ndarray, np.nd
 
 
 # ---------------------------------------------------------------------- what-if
-def _what_if(f: Flight, s: Scenario, gains: Any, label: str, out: Path, log: Log) -> dict[str, Any]:
+def _what_if(
+    f: Flight, s: Scenario, gains: Any, label: str, out: Path, log: Log, quiet: bool
+) -> dict[str, Any]:
     gain_set, profile = gains
     log(f"quadlink replay: what-if: {len(f.members)} vehicle(s) re-run with the gains of {label} ({profile})")
-    vehicles = whatif.what_if(f, s, gain_set)
+
+    shown = [False]
+
+    def progress(done: float, total: float) -> None:
+        if not quiet:
+            shown[0] = True
+            print(f"\r  {done:.0f} / {total:.0f} ticks re-run", end="", file=sys.stderr, flush=True)
+
+    vehicles = whatif.what_if(f, s, gain_set, progress=progress)
+    if shown[0]:
+        print(file=sys.stderr)
     from .figures import draw_whatif
 
     draw_whatif(vehicles, f"flown ({s.gains_profile})", f"what-if ({profile})", out)

@@ -13,7 +13,9 @@ setpoint the log shows sent next.
 from __future__ import annotations
 
 import math
+import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -57,13 +59,21 @@ class _State:
     out: list[tuple[int, Array, float]] = field(default_factory=list)  # (row, eta_d, thrust)
 
 
-def what_if(f: Flight, s: Scenario, gains: GainSet, default_hover: float = 0.5) -> list[WhatIfVehicle]:
-    """Re-compute every tick's setpoint with ``gains``; returns flown vs new, per vehicle."""
+def what_if(
+    f: Flight,
+    s: Scenario,
+    gains: GainSet,
+    default_hover: float = 0.5,
+    progress: Callable[[float, float], None] | None = None,
+) -> list[WhatIfVehicle]:
+    """Re-compute every tick's setpoint with ``gains``; returns flown vs new, per vehicle.
+    progress(done, total) [ticks] is called about once a second on long logs."""
     states = [_state(m, s, gains, default_hover) for m in f.members]
     ticks = _ticks(f)
     resets = _resets(f)
     shift = np.array([0.0, 0.0, s.flight.takeoff_altitude_m]) if s.flight.start == "takeoff" else np.zeros(3)
     k = 0
+    shown = time.monotonic()
     while k < len(ticks):
         end = k + 1
         while end < len(ticks) and ticks[end].seq == ticks[end - 1].seq + 1:
@@ -74,6 +84,9 @@ def what_if(f: Flight, s: Scenario, gains: GainSet, default_hover: float = 0.5) 
                 resets.remove((seq, member))
         _pass(f, s, states, ticks[k:end], shift)
         k = end
+        if progress is not None and time.monotonic() - shown > 1.0:
+            shown = time.monotonic()
+            progress(k, len(ticks))
     return [_result(f, st) for st in states]
 
 

@@ -301,9 +301,19 @@ def test_the_vehicles_own_logs_give_the_formation_metrics(
     """The fleet's onboard logs (PX4 ULog, ArduPilot dataflash: one vehicle each, read
     together) measured against the config: close to what the flight measured live. Not equal:
     they hold every 50 Hz state, not just the ticks, and their mission clock is fitted."""
-    cfg = formation_config(tmp_path, sim={"personality": personality, "onboard_log": True})
+    # the PX4 flight also logs no controller signals: its tlog is replayed from its setpoints
+    logging = {"signals": personality != "px4"}
+    cfg = formation_config(tmp_path, sim={"personality": personality, "onboard_log": True}, logging=logging)
     code, live = fly(cfg, tmp_path / "run", DURATION_S)
     assert code == 0
+    if personality == "px4":
+        code, doc = _replay(
+            str(tmp_path / "run" / "flight.tlog"), "--config", str(cfg), "--out", str(tmp_path / "t")
+        )
+        assert code == 0
+        for name, v in live["vehicles"].items():
+            for key in ("rms_m", "steady_mean_abs_m", "max_abs_m"):
+                assert doc["vehicles"][name][key] == pytest.approx(v[key], abs=1e-9), (name, key)
     logs = sorted((tmp_path / "run" / "onboard").glob(f"vehicle*.{suffix}"))
     assert len(logs) == 7
     code, doc = _replay(*map(str, logs), "--config", str(cfg), "--out", str(tmp_path / "r"))

@@ -132,18 +132,29 @@ def _check_table(table: list[tuple[int, str, str, int]], s: Scenario) -> None:
 
 def _ticks(m: Member, q: QuadlinkRecords, t0_ms: float) -> None:
     """Each logged tick's reported state, found as the flight loop had it: its position is the
-    telemetry of the tick's stamp, its attitude the newest the loop had taken by then."""
+    telemetry of the tick's stamp, its attitude the newest the loop had taken by then. The
+    ticks are the ``ql_ctl`` records (``tick_rows`` index them), else the setpoints sent."""
     sig = q.signals.get(m.index)
     kin, att = m.log.kinematic, m.log.attitude
-    if sig is None or sig.t_s.size == 0 or kin.t_s.size == 0 or att.t_s.size == 0:
+    if kin.t_s.size == 0 or att.t_s.size == 0:
         return
+    if sig is not None and sig.t_s.size:
+        seq, stamp = sig.seq, sig.stamp_ms
+        eta = sig.values[:, _SIG["roll_d_rad"] : _SIG["yaw_d_rad"] + 1]
+        flag = sig.values[:, _SIG["flags"]].astype(np.int64)
+    else:
+        # flown with ``flight.signals: false``: the mission's setpoints echo the ticks' stamps
+        sent = m.log.sent
+        mission = (sent.stamp_ms - m.clock_offset_ms) * 1e-3 - t0_ms * 1e-3 >= -1e-9
+        seq, stamp, eta = sent.seq[mission], sent.stamp_ms[mission], sent.euler_enu_flu[mission]
+        flag = np.zeros(seq.size, dtype=np.int64)
     pos_rows = accepted(kin.stamp_ms, strict=True)
     att_rows = accepted(att.stamp_ms, strict=False)
-    jp = np.searchsorted(kin.seq[pos_rows], sig.seq) - 1
-    ja = np.searchsorted(att.seq[att_rows], sig.seq) - 1
+    jp = np.searchsorted(kin.seq[pos_rows], seq) - 1
+    ja = np.searchsorted(att.seq[att_rows], seq) - 1
     good = (jp >= 0) & (ja >= 0)
     jp, ja = pos_rows[np.maximum(jp, 0)], att_rows[np.maximum(ja, 0)]
-    good &= kin.stamp_ms[jp] == sig.stamp_ms
+    good &= kin.stamp_ms[jp] == stamp
     rows = np.nonzero(good)[0]
     m.tick_rows = rows
     jp, ja = jp[rows], ja[rows]
@@ -153,11 +164,9 @@ def _ticks(m: Member, q: QuadlinkRecords, t0_ms: float) -> None:
     pos = m.origin_enu + kin.pos_local_enu[jp]
     euler = att.euler_enu_flu[ja]
     tilt = np.arccos(np.clip(np.cos(euler[:, 0]) * np.cos(euler[:, 1]), -1.0, 1.0))
-    vals = sig.values[rows]
-    eta_d = vals[:, _SIG["roll_d_rad"] : _SIG["yaw_d_rad"] + 1]
-    att_err = eta_d - euler
+    att_err = eta[rows] - euler
     att_err[:, 2] = (att_err[:, 2] + math.pi) % (2 * math.pi) - math.pi
-    flags = vals[:, _SIG["flags"]].astype(np.int64)
+    flags = flag[rows]
     tr = m.track
     for k in range(rows.size):
         tr.add(

@@ -123,7 +123,7 @@ def _ticks(f: Flight) -> list[_Tick]:
                 seq = int(sig.seq[sig_row])
                 horizon = float(sig.values[sig_row, _SIG["horizon_s"]])
             else:
-                seq = int(m.log.kinematic.seq[sig_row]) if m.log.kinematic.seq.size else row
+                seq = int(m.log.kinematic.seq[m.kin_rows[row]]) if m.log.kinematic.seq.size else row
                 horizon = 0.0
             out.append(_Tick(seq, i, row, horizon if math.isfinite(horizon) else 0.0))
     out.sort(key=lambda t: (t.seq, t.member))

@@ -38,6 +38,7 @@ class Track:
     flags: list[int] = field(default_factory=list)
     att_err: list[Array] = field(default_factory=list)
     last_err: Array | None = None  # the newest tick's error against where it aimed (the live view)
+    flags_known: bool = True  # False: a log without the controller's signals (no clamp flags)
 
     def add(
         self, t: float, pos: Array, vel: Array, yaw: float, tilt: float, flags: int, att_err: Array
@@ -91,8 +92,10 @@ def metrics_document(
     extra: dict[str, Any],
     scenario_offset_s: float = 0.0,
     ref_shift: Array | None = None,
+    slots: list[int] | None = None,
 ) -> dict[str, Any]:
-    """tracks: the leader's first, then the followers' in formation-slot order.
+    """tracks: the leader's first, then the followers' in formation-slot order (or each
+    vehicle's slot in ``slots``, the leader's unused: a replay may miss a vehicle).
     scenario_offset_s: when the simulator's disturbance clock started, in mission time (its
     events are that much later on the mission clock); ref_shift (3,) [m]: added to the
     leader's reference (a take-off start flies it that much higher)."""
@@ -102,12 +105,13 @@ def metrics_document(
     vehicles: dict[str, Any] = {}
     longest = 0.0
     shift = np.zeros(3) if ref_shift is None else ref_shift
+    lead = tracks[roles.index("leader")] if "leader" in roles else Track()
     for i, (name, role, tr) in enumerate(zip(names, roles, tracks, strict=True)):
         if role == "leader":
             t, err = leader_errors(s, tr, shift)
             rows: NDArray[np.int64] = np.arange(t.size)
         else:
-            t, err, rows = follower_errors(s, tracks[0], tr, i - 1)
+            t, err, rows = follower_errors(s, lead, tr, slots[i] if slots is not None else i - 1)
         if t.size < 2:
             vehicles[name] = {"role": role, "samples": int(t.size)}
             continue
@@ -122,10 +126,12 @@ def metrics_document(
             tilt=np.array(tr.tilt)[rows],
             att_err=np.array(tr.att_err)[rows] if role == "leader" else None,
             leads=leads,
-            flags=np.array(tr.flags, dtype=np.float64)[rows],
+            flags=np.array(tr.flags, dtype=np.float64)[rows] if tr.flags_known else None,
             dt=float(np.median(np.diff(t))),
         )
         m["samples"] = int(t.size)
+        if not tr.flags_known:
+            m["limit_active_s"] = None
         vehicles[name] = m
     return {
         "controller": s.controller,

@@ -55,6 +55,7 @@ _TELEMETRY = ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "ATTITUDE", "GLOBAL_P
 def read_flight_tlog(path: str | Path) -> FlightLog:
     """Read a ``.tlog`` (ours, a ground station's, pymavlink's) into a FlightLog."""
     log = read_tlog(path, MESSAGES)
+    _unwind_clock(log)
     vehicles = {sysid: _vehicle(log, sysid) for sysid in _vehicle_ids(log)}
     s = log.stats
     stats: dict[str, float | int] = {
@@ -63,6 +64,31 @@ def read_flight_tlog(path: str | Path) -> FlightLog:
         "seconds": 0.0 if s.first_us is None or s.last_us is None else (s.last_us - s.first_us) * 1e-6,
     }
     return FlightLog([str(path)], "tlog", vehicles, _quadlink(log), s.problems(), stats)
+
+
+JUMP_BACK_US = 1000  # a record stamped this much before the one before it: the clock jumped
+
+
+def _unwind_clock(log: Tlog) -> None:
+    """Records are in the order things happened: a clock that jumps back (NTP, a ground
+    station's clock set) would fold the log's time onto itself. After a jump every record is
+    moved forward by it; a lone record stamped early (the next is on time again) takes the
+    time of the one before. In place, on every column."""
+    t = log.t_us.astype(np.int64)
+    fixed = t.copy()
+    jumps = np.nonzero(np.diff(t) < -JUMP_BACK_US)[0] + 1
+    for k in jumps[:10_000]:
+        if fixed[k] >= fixed[k - 1] - JUMP_BACK_US:
+            continue  # already repaired by an earlier jump's shift
+        lone = k + 1 < t.size and fixed[k + 1] >= fixed[k - 1] - JUMP_BACK_US
+        if lone:
+            fixed[k] = fixed[k - 1]
+        else:
+            fixed[k:] += fixed[k - 1] - fixed[k]
+    if jumps.size == 0:
+        return
+    for c in log.columns.values():
+        c.t_us = fixed[c.index]
 
 
 def _vehicle_ids(log: Tlog) -> list[int]:

@@ -23,6 +23,8 @@ from .rebuild import Flight, Member, rebuild
 from .result import Replay, VehicleTrack
 
 Log = Callable[[str], None]
+MAX_TEXT_LINES = 20  # warnings printed on the console
+MAX_TEXT_ROWS = 300  # texts shown in index.html (metrics.json has them all)
 
 
 def run(
@@ -59,10 +61,10 @@ def run(
         log(f"  warning: {p}")
     if play is not None:
         return _play(flog, play, speed, quiet, log)
-    _make_dir(out)
-    log(f"quadlink replay: writing to {out}/")
     f = rebuild(flog, s)
     doc = measure.metrics(f, s)
+    _make_dir(out)
+    log(f"quadlink replay: writing to {out}/")
     extra_tables = {"link": measure.link_rows(doc), "modes [s]": measure.mode_rows(doc)}
     if gains is not None and s is not None:
         doc["what_if"] = _what_if(f, s, gains, what_if_path or "", out, log, quiet)
@@ -73,6 +75,14 @@ def run(
     for name, rows in extra_tables.items():
         print(f"\n{name}:")
         print(format_table(rows))
+    loud = measure.text_rows(doc, max_severity=4)[1:]
+    if loud:
+        print("\nwarnings and failsafes the vehicles reported (STATUSTEXT):")
+        for row in loud[:MAX_TEXT_LINES]:
+            print(f"  t = {row[0]:>8} s  {row[1]}: {row[2]}: {row[3]}")
+        if len(loud) > MAX_TEXT_LINES:
+            print(f"  ... and {len(loud) - MAX_TEXT_LINES} more in metrics.json")
+    extra_tables["messages (STATUSTEXT)"] = measure.text_rows(doc)[: MAX_TEXT_ROWS + 1]
     step("quadlink replay: drawing the figures")
     view = _view(f, s, doc)
     from .figures import draw
@@ -95,8 +105,19 @@ def _make_dir(out: Path) -> None:
 
 def _write_json(path: Path, doc: dict[str, Any]) -> None:
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(doc, indent=2, default=_json_default) + "\n", encoding="utf-8")
+    tmp.write_text(json.dumps(_finite(doc), indent=2, default=_json_default) + "\n", encoding="utf-8")
     tmp.replace(path)
+
+
+def _finite(x: Any) -> Any:
+    """NaN and infinities as null: JSON has no such numbers (a log's invalid samples)."""
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_finite(v) for v in x]
+    if isinstance(x, float | np.floating) and not math.isfinite(float(x)):
+        return None
+    return x
 
 
 def _json_default(x: Any) -> Any:
@@ -151,7 +172,9 @@ def _vehicle_view(f: Flight, s: Scenario | None, m: Member) -> VehicleTrack:
     vt.vel_enu = kin.vel_enu
     vt.att_t = f.sample_time(m, att.t_s, att.stamp_ms)
     vt.euler = att.euler_enu_flu
-    vt.sp_t = f.sample_time(m, sent.t_s, sent.stamp_ms)
+    # quadlink's setpoints echo the vehicle's stamps; anyone else's carry their own clock (or 0)
+    ours = f.log.quadlink is not None and bool(f.log.quadlink.world)
+    vt.sp_t = f.sample_time(m, sent.t_s, sent.stamp_ms) if ours else f.to_track_time(sent.t_s, m)
     vt.sp_euler, vt.sp_thrust = sent.euler_enu_flu, sent.thrust
     if sent.t_s.size == 0 and v.target.t_s.size:
         tg = v.target

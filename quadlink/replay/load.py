@@ -56,6 +56,12 @@ def read_logs(paths: Sequence[str | Path]) -> FlightLog:
     if len(logs) == 1:
         return logs[0]
     merged = FlightLog([], "+".join(sorted({g.format for g in logs})), {})
+    if any(g.format != "tlog" for g in logs):
+        # Not yet related through GPS time: right for a simulated fleet (one clock), not for
+        # real vehicles booted apart, whose files need a shared clock this reader lacks.
+        merged.problems.append(
+            f"{len(logs)} files read as one flight: their vehicles' boot clocks are taken as one clock"
+        )
     for g in logs:
         merged.paths += g.paths
         merged.problems += [f"{g.paths[0]}: {p}" for p in g.problems]

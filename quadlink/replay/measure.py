@@ -32,11 +32,12 @@ def metrics(f: Flight, s: Scenario | None) -> dict[str, Any]:
     if s is not None and f.mission_clock:
         names = [m.name for m in f.members]
         roles = [m.role for m in f.members]
+        slots = [m.index - 1 for m in f.members]
         shift = (
             np.array([0.0, 0.0, s.flight.takeoff_altitude_m]) if s.flight.start == "takeoff" else np.zeros(3)
         )
         doc = metrics_document(
-            s, names, roles, [m.track for m in f.members], extra, f.scenario_offset_s, shift
+            s, names, roles, [m.track for m in f.members], extra, f.scenario_offset_s, shift, slots
         )
         doc["diverged"] = any(
             max(v.get("max_abs_m", [0.0])) > s.metrics.diverge_error_m for v in doc["vehicles"].values()
@@ -97,13 +98,22 @@ def _extra(f: Flight) -> dict[str, Any]:
     q = log.quadlink
     events = []
     if q is not None:
-        times = f.to_track_time(np.array([e[0] for e in q.events], dtype=np.float64))
         events = [
-            {"t_s": round(float(t), 3), "vehicle": name, "what": what}
-            for t, (_tl, name, what, _seq) in zip(times, q.events, strict=True)
+            {"t_s": round(_event_time(f, t_log, name), 3), "vehicle": name, "what": what}
+            for t_log, name, what, _seq in q.events
         ]
+    texts = {
+        m.name: [
+            {"t_s": round(float(t), 3), "severity": x.severity, "text": x.text}
+            for x, t in zip(
+                m.log.texts, f.to_track_time(np.array([x.t_s for x in m.log.texts]), m), strict=True
+            )
+        ]
+        for m in f.members
+    }
     return {
         "flown": "replay",
+        "texts": texts,
         "replayed_from": log.paths,
         "log_format": log.format,
         "log": dict(log.stats),
@@ -112,6 +122,15 @@ def _extra(f: Flight) -> dict[str, Any]:
         "link": {m.name: link_stats(f, m, end) for m in f.members},
         "modes_s": {m.name: time_in_modes(f, m, end) for m in f.members},
     }
+
+
+def _event_time(f: Flight, t_log: float, name: str) -> float:
+    """An event's mission time, through the telemetry of the vehicle it names (a lost leader's
+    clock stops with its telemetry), or of whichever vehicle was still reporting then."""
+    named = [m for m in f.members if m.name == name]
+    alive = [m for m in f.members if m.log.kinematic.t_s.size and m.log.kinematic.t_s[-1] >= t_log]
+    pick = [m for m in named if m in alive] or alive or named or f.members
+    return float(f.to_track_time(np.array([t_log]), pick[0] if pick else None)[0])
 
 
 def link_stats(f: Flight, m: Member, log_end_s: float) -> dict[str, Any]:
@@ -224,3 +243,21 @@ def mode_rows(doc: dict[str, Any]) -> list[list[str]]:
 
 def _fmt(x: float | None, spec: str) -> str:
     return "-" if x is None or (isinstance(x, float) and not math.isfinite(x)) else format(x, spec)
+
+
+SEVERITY = ("EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG")
+
+
+def text_rows(doc: dict[str, Any], max_severity: int = 7) -> list[list[str]]:
+    """The vehicles' STATUSTEXTs (and the like) in time order, header first."""
+    rows = [
+        (x["t_s"], name, x["severity"], x["text"])
+        for name, texts in doc.get("texts", {}).items()
+        for x in texts
+        if x["severity"] <= max_severity
+    ]
+    rows.sort(key=lambda r: r[0])
+    head = [["t [s]", "vehicle", "severity", "text"]]
+    return head + [
+        [f"{t:.2f}", name, SEVERITY[sev] if 0 <= sev < 8 else str(sev), text] for t, name, sev, text in rows
+    ]

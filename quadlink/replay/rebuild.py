@@ -101,13 +101,18 @@ def _ours(flog: FlightLog, q: QuadlinkRecords, s: Scenario | None) -> Flight:
         w = q.world.get(index)
         v = flog.vehicles.get(sysid)
         if w is None or v is None:
-            continue  # lost before the mission began: the log has nothing of it to measure
+            # lost before the mission began, or its placement record lost on the way
+            what = "no telemetry" if v is None else "no ql_world record (where it was in the world)"
+            flog.problems.append(f"{name} (sysid {sysid}): {what}: not measured")
+            continue
         m = Member(index, name, role, sysid, v, w.origin_enu, w.clock_offset_ms, w.hover_throttle, w.weight_n)
         t0 = w.t0_ms
         _ticks(m, q, t0)
         members.append(m)
     t0_ms = next(iter(q.world.values())).t0_ms
     f = Flight(flog, members, True, t0_ms)
+    if s is not None:
+        _check_reference(f, q, s)
     if members and members[0].tick_log_t.size:
         lead = members[0]
         f.t0_log_s = float(lead.tick_log_t[0] - lead.track.t[0])
@@ -130,6 +135,27 @@ def _check_table(table: list[tuple[int, str, str, int]], s: Scenario) -> None:
         )
 
 
+MISMATCH_M = 0.01  # the log's own reference this far from the config's: another config
+
+
+def _check_reference(f: Flight, q: QuadlinkRecords, s: Scenario) -> None:
+    """The config must be the one flown: the leader's logged aim (``ql_ctl`` des_*, float32)
+    must be the config's reference at the same mission times."""
+    lead = next((m for m in f.members if m.role == "leader"), None)
+    sig = q.signals.get(lead.index) if lead is not None else None
+    if lead is None or sig is None or not lead.track.t or sig.values.shape[1] <= _SIG["des_z_m"]:
+        return
+    des = sig.values[lead.tick_rows, _SIG["des_x_m"] : _SIG["des_z_m"] + 1]
+    shift = np.array([0.0, 0.0, s.flight.takeoff_altitude_m]) if s.flight.start == "takeoff" else np.zeros(3)
+    gap = np.linalg.norm(s.reference(np.array(lead.track.t)).pos + shift - des, axis=1)
+    worst = float(np.nanmax(gap)) if gap.size else 0.0
+    if worst > MISMATCH_M:
+        raise QuadlinkError(
+            f"{s.source}: reference: expected the config this flight was flown with, but the log's "
+            f"leader aimed up to {worst:.3f} m away from this config's reference ({f.log.paths[0]})"
+        )
+
+
 def _ticks(m: Member, q: QuadlinkRecords, t0_ms: float) -> None:
     """Each logged tick's reported state, found as the flight loop had it: its position is the
     telemetry of the tick's stamp, its attitude the newest the loop had taken by then. The
@@ -148,6 +174,7 @@ def _ticks(m: Member, q: QuadlinkRecords, t0_ms: float) -> None:
         mission = (sent.stamp_ms - m.clock_offset_ms) * 1e-3 - t0_ms * 1e-3 >= -1e-9
         seq, stamp, eta = sent.seq[mission], sent.stamp_ms[mission], sent.euler_enu_flu[mission]
         flag = np.zeros(seq.size, dtype=np.int64)
+        m.track.flags_known = False
     pos_rows = accepted(kin.stamp_ms, strict=True)
     att_rows = accepted(att.stamp_ms, strict=False)
     jp = np.searchsorted(kin.seq[pos_rows], seq) - 1
@@ -241,33 +268,55 @@ def _align(f: Flight, s: Scenario) -> None:
     f.alignment_s = delta
 
 
+ALIGN_SPAN_S = 60.0  # the first minute of the mission is enough to place it
+ALIGN_SAMPLES = 3000  # per vehicle, evenly spread over that minute
+
+
 def _alignment_cost(f: Flight, s: Scenario) -> Callable[[float], float]:
-    """cost(delta): the mean square of every error with mission time t - delta [m^2]."""
+    """cost(delta): the mean square of every error with mission time t - delta [m^2], over
+    the first ALIGN_SPAN_S of the tracks (each thinned to ALIGN_SAMPLES)."""
     lead = f.members[0].track
     lt = np.array(lead.t)
     lpos, lvel, lyaw = np.array(lead.pos), np.array(lead.vel), np.array(lead.yaw)
-    rows = []
+    near = _thin(np.nonzero(lt <= lt[0] + ALIGN_SPAN_S)[0])
+    ts, at, yaws, poss, slots = [], [], [], [], []
     for m in f.members[1:]:
         t = np.array(m.track.t)
         j = np.searchsorted(lt, t, side="right") - 1
-        ok = j >= 0
-        if np.any(ok):
-            at = lpos[j[ok]] + lvel[j[ok]] * (t[ok] - lt[j[ok]])[:, None]
-            rows.append((m.index - 1, t[ok], at, lyaw[j[ok]], np.array(m.track.pos)[ok]))
+        ok = _thin(np.nonzero((j >= 0) & (t <= lt[0] + ALIGN_SPAN_S))[0])
+        if ok.size:
+            ts.append(t[ok])
+            at.append(lpos[j[ok]] + lvel[j[ok]] * (t[ok] - lt[j[ok]])[:, None])
+            yaws.append(lyaw[j[ok]])
+            poss.append(np.array(m.track.pos)[ok])
+            slots.append(np.full(ok.size, m.index - 1))
     shift = np.array([0.0, 0.0, s.flight.takeoff_altitude_m]) if s.flight.start == "takeoff" else np.zeros(3)
+    lt_n, lpos_n = lt[near], lpos[near]
+    if ts:
+        t_f, at_f, yaw_f, pos_f = (
+            np.concatenate(ts),
+            np.concatenate(at),
+            np.concatenate(yaws),
+            np.concatenate(poss),
+        )
+        slot_f = np.concatenate(slots)
+        c, sn = np.cos(yaw_f), np.sin(yaw_f)
 
     def cost(delta: float) -> float:
-        total = float(np.mean(np.sum((s.reference(lt - delta).pos + shift - lpos) ** 2, axis=1)))
-        for slot, t, at, yaw, pos in rows:
-            off = s.formation.offsets(t - delta)[0][:, slot]
-            c, sn = np.cos(yaw), np.sin(yaw)
-            slot_pos = at + np.stack(
-                [c * off[:, 0] - sn * off[:, 1], sn * off[:, 0] + c * off[:, 1], off[:, 2]], 1
-            )
-            total += float(np.mean(np.sum((slot_pos - pos) ** 2, axis=1)))
+        total = float(np.mean(np.sum((s.reference(lt_n - delta).pos + shift - lpos_n) ** 2, axis=1)))
+        if ts:
+            off = s.formation.offsets(t_f - delta)[0][np.arange(t_f.size), slot_f]
+            rot = np.stack([c * off[:, 0] - sn * off[:, 1], sn * off[:, 0] + c * off[:, 1], off[:, 2]], 1)
+            total += float(np.mean(np.sum((at_f + rot - pos_f) ** 2, axis=1)))
         return total
 
     return cost
+
+
+def _thin(rows: NDArray[np.int64]) -> NDArray[np.int64]:
+    if rows.size <= ALIGN_SAMPLES:
+        return rows
+    return rows[np.linspace(0, rows.size - 1, ALIGN_SAMPLES).astype(np.int64)]
 
 
 def _stamped(members: list[Member]) -> bool:
@@ -296,13 +345,16 @@ def _fleet_clock(f: Flight, t0_log_s: float) -> None:
 def _named(
     vehicles: list[VehicleLog], s: Scenario | None, flog: FlightLog
 ) -> list[tuple[str, str, VehicleLog]]:
+    """Each config vehicle's log: by its ``sysid``, else the next system id nobody claimed."""
     if s is None:
         return [(f"sysid{v.sysid}", "vehicle", v) for v in vehicles]
     by_sysid = {v.sysid: v for v in vehicles}
     order = [c for c in s.vehicles if c.role == "leader"] + [c for c in s.vehicles if c.role != "leader"]
+    claimed = {c.sysid for c in order if c.sysid is not None}
+    free = iter([v.sysid for v in vehicles if v.sysid not in claimed])
     out = []
-    for k, c in enumerate(order):
-        sysid = c.sysid if c.sysid is not None else (vehicles[k].sysid if k < len(vehicles) else None)
+    for c in order:
+        sysid = c.sysid if c.sysid is not None else next(free, None)
         v = by_sysid.get(sysid) if sysid is not None else None
         if v is None:
             have = ", ".join(str(x.sysid) for x in vehicles)
@@ -367,6 +419,7 @@ def _all_samples(f: Flight, m: Member, lo: float, hi: float) -> None:
     pos = m.origin_enu + kin.pos_local_enu[keep]
     t = f.sample_time(m, kin.t_s[keep], kin.stamp_ms[keep])
     m.tick_rows = keep
+    m.track.flags_known = False
     m.tick_log_t = kin.t_s[keep]
     m.att_rows, m.kin_rows = ja, keep
     for k in range(keep.size):

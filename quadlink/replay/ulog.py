@@ -75,8 +75,11 @@ def read_ulog(path: str | Path) -> FlightLog:
     name = str(path)
     data = _read_bytes(name)
     problems: list[str] = []
-    ulog = _parse(name, data, problems)
     whole = _whole_messages(data)
+    if whole <= HEADER_BYTES or data[HEADER_BYTES + 2 : HEADER_BYTES + 3] not in _FIRST_TYPES:
+        raise _fail(name, "no ULog message after the file header")
+    # pyulog gets whole messages only: a short read makes it seek back to the start and loop
+    ulog = _parse(name, data[:whole], problems)
     if whole < len(data):
         problems.append(
             f"{name}: cut off in a message at byte {whole} of {len(data)} (a truncated file): "
@@ -139,6 +142,9 @@ def _parse(name: str, data: bytes, problems: list[str]) -> Any:
         detail = f" ({said[0].strip()})" if said else ""
         problems.append(f"{name}: corrupt data skipped{detail}")
     return ulog
+
+
+_FIRST_TYPES = {bytes([c]) for c in b"FIMPBQ"}  # a ULog's definitions section starts with one of these
 
 
 def _whole_messages(data: bytes) -> int:

@@ -38,7 +38,8 @@ RESET_MARK = "(integrators reset)"  # how the flight's resume event reads
 
 @dataclass
 class _Tick:
-    seq: int
+    seq: int  # its place in the file (a .tlog), or -1
+    key: float  # what orders the ticks: seq in a .tlog (the loop's own order), else the time
     member: int  # index into the flight's members
     row: int  # the track sample
     horizon_s: float
@@ -56,6 +57,8 @@ class _State:
     kin_row: int = -1  # the position report kin was built from
     pos_rows: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # reports taken
     att_rows: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    pos_seq: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  # their seqs
+    att_seq: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     out: list[tuple[int, Array, float]] = field(default_factory=list)  # (row, eta_d, thrust)
 
 
@@ -76,8 +79,8 @@ def what_if(
     shown = time.monotonic()
     while k < len(ticks):
         end = k + 1
-        while end < len(ticks) and ticks[end].seq == ticks[end - 1].seq + 1:
-            end += 1  # one pass of the flight loop: its records are written back to back
+        while end < len(ticks) and _same_pass(f, ticks[end - 1], ticks[end]):
+            end += 1
         for seq, member in list(resets):
             if seq < ticks[k].seq:
                 _reset(states[member])
@@ -104,6 +107,10 @@ def _state(m: Member, s: Scenario, gains: GainSet, default_hover: float) -> _Sta
     st = _State(m, loop, profile)
     st.pos_rows = accepted(m.log.kinematic.stamp_ms, strict=True)
     st.att_rows = accepted(m.log.attitude.stamp_ms, strict=False)
+    if m.log.kinematic.seq.size:
+        st.pos_seq = m.log.kinematic.seq[st.pos_rows]
+    if m.log.attitude.seq.size:
+        st.att_seq = m.log.attitude.seq[st.att_rows]
     return st
 
 
@@ -123,11 +130,24 @@ def _ticks(f: Flight) -> list[_Tick]:
                 seq = int(sig.seq[sig_row])
                 horizon = float(sig.values[sig_row, _SIG["horizon_s"]])
             else:
-                seq = int(m.log.kinematic.seq[m.kin_rows[row]]) if m.log.kinematic.seq.size else row
+                seq = int(m.log.kinematic.seq[m.kin_rows[row]]) if _file_ordered(f) else -1
                 horizon = 0.0
-            out.append(_Tick(seq, i, row, horizon if math.isfinite(horizon) else 0.0))
-    out.sort(key=lambda t: (t.seq, t.member))
+            key = float(seq) if _file_ordered(f) else m.track.t[row]
+            out.append(_Tick(seq, key, i, row, horizon if math.isfinite(horizon) else 0.0))
+    out.sort(key=lambda t: (t.key, t.member))
     return out
+
+
+def _file_ordered(f: Flight) -> bool:
+    """One .tlog: its records are in the order the flight loop saw things. ULogs and
+    dataflash logs (and several files) are ordered by time instead."""
+    return f.log.format == "tlog" and len(f.log.paths) == 1
+
+
+def _same_pass(f: Flight, a: _Tick, b: _Tick) -> bool:
+    """One pass of the flight loop: its records are written back to back (a .tlog), or the
+    ticks share a time (other logs)."""
+    return b.seq == a.seq + 1 if _file_ordered(f) else abs(b.key - a.key) < 1e-9
 
 
 def _resets(f: Flight) -> list[tuple[int, int]]:
@@ -165,10 +185,11 @@ def _pass(f: Flight, s: Scenario, states: list[_State], ticks: list[_Tick], shif
             cmd = st.loop.leader_step(t_act, state, ref.pos[0] + shift, ref.vel[0], float(ref.yaw[0]))
             _finish(st, tk.row, t_act, cmd)
             continue
-        lead_kin = _leader_kin(f, states[0], tk.seq)
-        if lead_kin is None:
-            continue
-        leader = lead_kin.predicted(t_act, states[0].schedule)
+        lead = next((x for x in states if x.m.role == "leader"), None)
+        lead_kin = _leader_kin(f, lead, tk.seq) if lead is not None else None
+        if lead is None or lead_kin is None:
+            continue  # no leader in the log (its record lost): nothing to follow
+        leader = lead_kin.predicted(t_act, lead.schedule)
         d, dd = s.formation.offsets(np.array([t_act]))
         slot = st.m.index - 1
         batch.append(
@@ -188,18 +209,18 @@ def _leader_kin(f: Flight, lead: _State, seq: int) -> Kinematics | None:
     leader's newest report before the tick (a report it did not tick on, too: before the
     mission's first leader tick, or while the leader was not flying)."""
     m = lead.m
-    if m.role != "leader" or f.t0_ms is None:
-        return lead.kin
+    if m.role != "leader" or f.log.quadlink is None or not f.log.quadlink.world or f.t0_ms is None:
+        return lead.kin  # other logs: the leader's newest tick in time
     kin, att = m.log.kinematic, m.log.attitude
     rows = lead.pos_rows
-    j = int(np.searchsorted(kin.seq[rows], seq)) - 1
+    j = int(np.searchsorted(lead.pos_seq, seq)) - 1
     if j < 0:
         return None
     row = int(rows[j])
     if lead.kin is not None and row == lead.kin_row:
         return lead.kin
     arows = lead.att_rows
-    ja = int(np.searchsorted(att.seq[arows], _processed_at(m, row, seq))) - 1
+    ja = int(np.searchsorted(lead.att_seq, _processed_at(m, row, seq))) - 1
     if ja < 0:
         return None
     roll, pitch, yaw = (float(x) for x in att.euler_enu_flu[arows[ja]])
@@ -247,13 +268,14 @@ def _result(f: Flight, st: _State) -> WhatIfVehicle:
 
 def _flown(f: Flight, m: Member, rows: NDArray[np.int64]) -> tuple[Array, Array]:
     """The setpoints the flight sent at those ticks: quadlink's logged signals, or for other
-    logs the first SET_ATTITUDE_TARGET sent after the tick's telemetry."""
+    logs the first SET_ATTITUDE_TARGET sent after the tick's telemetry (an onboard log holds
+    none: the first attitude setpoint it reports following)."""
     q = f.log.quadlink
     sig = q.signals.get(m.index) if q is not None else None
     if sig is not None and f.t0_ms is not None:
         v = sig.values[m.tick_rows[rows]]
         return v[:, _SIG["roll_d_rad"] : _SIG["yaw_d_rad"] + 1].copy(), v[:, _SIG["thrust_norm"]].copy()
-    sent = m.log.sent
+    sent = m.log.sent if m.log.sent.t_s.size else m.log.target  # an onboard log: what it followed
     if sent.t_s.size == 0:
         return np.full((rows.size, 3), math.nan), np.full(rows.size, math.nan)
     tick_t = m.tick_log_t[rows]

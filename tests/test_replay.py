@@ -327,3 +327,79 @@ def test_the_vehicles_own_logs_give_the_formation_metrics(
         assert peak == pytest.approx(peak_live, rel=0.15), (i, peak, peak_live)
     following = "OFFBOARD" if personality == "px4" else "GUIDED"
     assert doc["modes_s"]["leader"][following] >= DURATION_S - 0.5
+    assert "taken as one clock" in " ".join(doc["log_problems"])
+    # the what-if runs on them too, against the setpoints each vehicle reports following
+    gains = tmp_path / "g.yaml"
+    gains.write_text("gains: paper\n")
+    code, doc = _replay(
+        *map(str, logs), "--config", str(cfg), "--out", str(tmp_path / "w"), "--what-if", str(gains)
+    )
+    assert code == 0
+    assert all(v["compared"] > 0.9 * v["ticks"] > 500 for v in doc["what_if"]["vehicles"].values())
+
+
+def _strip_ours(recs: list[bytes]) -> list[bytes]:
+    """What a ground station beside the flight would have logged: the traffic, without
+    quadlink's log-only records (STATUSTEXT 253 and DEBUG_FLOAT_ARRAY 350 from 255/191)."""
+    return [
+        r
+        for r in recs
+        if not (
+            r[8] == 0xFD
+            and r[13] == 255
+            and r[14] == 191
+            and int.from_bytes(r[15:18], "little") in (253, 350)
+        )
+    ]
+
+
+def test_someone_elses_log_of_the_flight_with_its_config(flown: dict[str, Any], tmp_path: Path) -> None:
+    """The same flight as a ground station logs it (no quadlink records), its clock set back
+    3 s halfway: the vehicles are found by system id, their clocks related, the mission
+    start fitted; the formation metrics come out near the live ones."""
+    recs = _strip_ours(_records(flown["tlog"]))
+    half = len(recs) // 2
+    back = [struct.pack(">Q", struct.unpack(">Q", r[:8])[0] - 3_000_000) + r[8:] for r in recs[half:]]
+    path = tmp_path / "gcs.tlog"
+    path.write_bytes(b"".join(recs[:half] + back))
+    code, doc = _replay(str(path), "--config", str(flown["config"]), "--out", str(tmp_path / "r"))
+    assert code == 0
+    assert "stamped earlier" in " ".join(doc["log_problems"])
+    live = flown["metrics"]["vehicles"]
+    assert doc["vehicles"]["leader"]["steady_mean_norm_m"] < 0.01
+    for i in range(1, 7):
+        got, want = doc["vehicles"][f"follower{i}"], live[f"follower{i}"]
+        assert got["events"][0]["peak_norm_m"] == pytest.approx(want["events"][0]["peak_norm_m"], rel=0.3), i
+        assert got["steady_mean_norm_m"] < 3 * want["steady_mean_norm_m"] + 0.01, i
+
+
+def test_a_lost_world_record_loses_that_vehicle_only(flown: dict[str, Any], tmp_path: Path) -> None:
+    recs = _records(flown["tlog"])
+    world = [
+        k
+        for k, r in enumerate(recs)
+        if r[8] == 0xFD
+        and int.from_bytes(r[15:18], "little") == 350
+        and b"ql_world" in r
+        and r[8 + 10 + 8] == 2
+    ]
+    assert len(world) == 1  # follower2's: array_id follows time_usec (data[] is an extension)
+    path = tmp_path / "lost.tlog"
+    path.write_bytes(b"".join(r for k, r in enumerate(recs) if k != world[0]))
+    code, doc = _replay(str(path), "--config", str(flown["config"]), "--out", str(tmp_path / "r"))
+    assert code == 0
+    assert "follower2" not in doc["vehicles"] and any("follower2" in p for p in doc["log_problems"])
+    for name, v in doc["vehicles"].items():
+        assert v["steady_mean_norm_m"] == pytest.approx(
+            flown["metrics"]["vehicles"][name]["steady_mean_norm_m"], abs=1e-9
+        )
+
+
+def test_a_config_that_is_not_the_flights_is_refused(
+    flown: dict[str, Any], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    other = formation_config(tmp_path, flight={"start": "takeoff"})  # the reference 2.5 m higher
+    code, _ = _replay(str(flown["tlog"]), "--config", str(other), "--out", str(tmp_path / "r"))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and "reference: expected the config this flight was flown with" in err[-1]
+    assert not (tmp_path / "r").exists()

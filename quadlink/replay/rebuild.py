@@ -241,10 +241,27 @@ def _theirs(flog: FlightLog, s: Scenario | None) -> Flight:
         lo, hi = _following_span(m)
         _all_samples(f, m, lo, hi)
     _align(f, s)
+    f.scenario_offset_s = _scenario_offset(f, s)
     return f
 
 
-ALIGN_WINDOW_S = 5.0  # how far the mission's start may be from the leader's first OFFBOARD
+def _scenario_offset(f: Flight, s: Scenario) -> float:
+    """A sitl_mock fleet says when its disturbances started (STATUSTEXT ``scenario t0 N ms``,
+    its clock): on the mission clock, that many seconds after mission time 0."""
+    lead = f.members[0]
+    if s.flight.sim is None or f.t0_ms is None:
+        return 0.0
+    for text in lead.log.texts:
+        words = text.text.split()
+        if len(words) == 4 and words[:2] == ["scenario", "t0"] and words[3] == "ms":
+            return round(((float(words[2]) - lead.clock_offset_ms) - f.t0_ms) / 1000.0, 3)
+    return 0.0
+
+
+# How far the mission's start may be from the leader's first OFFBOARD: a vehicle may sit in
+# it for seconds of its own time while another's switch is retried (more in a fleet that runs
+# faster than real time until the mission paces it).
+ALIGN_WINDOW_S = 30.0
 
 
 def _align(f: Flight, s: Scenario) -> None:
@@ -257,33 +274,54 @@ def _align(f: Flight, s: Scenario) -> None:
         return
     cost = _alignment_cost(f, s)
     coarse = np.arange(-ALIGN_WINDOW_S, ALIGN_WINDOW_S + 1e-9, 0.05)
-    best = float(coarse[int(np.argmin([cost(d) for d in coarse]))])
+    costs = np.array([cost(d) for d in coarse])
+    # a periodic reference fits at every period: of the near-best, the one nearest the switch
+    good = np.nonzero(costs <= costs.min() * 1.05 + 1e-9)[0]
+    best = float(coarse[good[np.argmin(np.abs(coarse[good]))]])
     fine = np.arange(best - 0.05, best + 0.05 + 1e-9, 0.001)
     delta = float(fine[int(np.argmin([cost(d) for d in fine]))])
     for m in f.members:
         m.track.t = [t - delta for t in m.track.t]
+        _drop_before_start(m)
     f.t0_log_s += delta
     if f.t0_ms is not None:
         f.t0_ms += delta * 1000.0
     f.alignment_s = delta
 
 
-ALIGN_SPAN_S = 60.0  # the first minute of the mission is enough to place it
+ALIGN_SPAN_S = 60.0  # the last minute (at most the last half) of the tracks places the mission
 ALIGN_SAMPLES = 3000  # per vehicle, evenly spread over that minute
+FOLLOWER_WEIGHT = 0.01
+
+
+def _drop_before_start(m: Member) -> None:
+    """Only the mission is measured, as ``quadlink fly`` measures it: samples from time 0 on."""
+    tr = m.track
+    keep = np.nonzero(np.array(tr.t) >= -1e-9)[0]
+    if keep.size == len(tr.t):
+        return
+    for name in ("t", "pos", "vel", "yaw", "tilt", "flags", "att_err"):
+        values = getattr(tr, name)
+        setattr(tr, name, [values[k] for k in keep])
+    m.tick_rows, m.tick_log_t = m.tick_rows[keep], m.tick_log_t[keep]
+    m.att_rows, m.kin_rows = m.att_rows[keep], m.kin_rows[keep]
 
 
 def _alignment_cost(f: Flight, s: Scenario) -> Callable[[float], float]:
-    """cost(delta): the mean square of every error with mission time t - delta [m^2], over
-    the first ALIGN_SPAN_S of the tracks (each thinned to ALIGN_SAMPLES)."""
+    """cost(delta): the median square of the leader's errors plus that of the followers', with
+    mission time t - delta [m^2], over the last ALIGN_SPAN_S (at most the last half) of the
+    tracks, each thinned to ALIGN_SAMPLES."""
     lead = f.members[0].track
     lt = np.array(lead.t)
     lpos, lvel, lyaw = np.array(lead.pos), np.array(lead.vel), np.array(lead.yaw)
-    near = _thin(np.nonzero(lt <= lt[0] + ALIGN_SPAN_S)[0])
+    # the end of the span is the mission (its start may be seconds of idling in OFFBOARD)
+    since = max(lt[-1] - ALIGN_SPAN_S, 0.5 * (lt[0] + lt[-1]))
+    near = _thin(np.nonzero(lt >= since)[0])
     ts, at, yaws, poss, slots = [], [], [], [], []
     for m in f.members[1:]:
         t = np.array(m.track.t)
         j = np.searchsorted(lt, t, side="right") - 1
-        ok = _thin(np.nonzero((j >= 0) & (t <= lt[0] + ALIGN_SPAN_S))[0])
+        ok = _thin(np.nonzero((j >= 0) & (t >= since))[0])
         if ok.size:
             ts.append(t[ok])
             at.append(lpos[j[ok]] + lvel[j[ok]] * (t[ok] - lt[j[ok]])[:, None])
@@ -303,11 +341,15 @@ def _alignment_cost(f: Flight, s: Scenario) -> Callable[[float], float]:
         c, sn = np.cos(yaw_f), np.sin(yaw_f)
 
     def cost(delta: float) -> float:
-        total = float(np.mean(np.sum((s.reference(lt_n - delta).pos + shift - lpos_n) ** 2, axis=1)))
+        # medians: the samples before the mission (the fleet idling in OFFBOARD while another
+        # vehicle's switch is retried) fit no shift, and must not pull the fit
+        total = float(np.median(np.sum((s.reference(lt_n - delta).pos + shift - lpos_n) ** 2, axis=1)))
         if ts:
             off = s.formation.offsets(t_f - delta)[0][np.arange(t_f.size), slot_f]
             rot = np.stack([c * off[:, 0] - sn * off[:, 1], sn * off[:, 0] + c * off[:, 1], off[:, 2]], 1)
-            total += float(np.mean(np.sum((at_f + rot - pos_f) ** 2, axis=1)))
+            # the leader tracks its reference within millimetres: it sets the time where its
+            # reference moves; the followers (whose errors are larger) only where it does not
+            total += FOLLOWER_WEIGHT * float(np.median(np.sum((at_f + rot - pos_f) ** 2, axis=1)))
         return total
 
     return cost

@@ -158,15 +158,18 @@ def _vehicle(log: Tlog, sysid: int) -> VehicleLog:
     v.target = _setpoints(_rows(log, "ATTITUDE_TARGET", sysid, comps))
     v.global_position = _global(_rows(log, "GLOBAL_POSITION_INT", sysid, comps))
     home = _rows(log, "HOME_POSITION", sysid, comps)
-    if home is not None:
-        v.home = (
-            float(home.fields["latitude"][-1]) * 1e-7,
-            float(home.fields["longitude"][-1]) * 1e-7,
-            float(home.fields["altitude"][-1]) * 1e-3,
-        )
     if hb is not None:
         v.heartbeat_t_s = _seconds(hb.t_us)
         v.modes, v.armed = _modes(hb, autopilot)
+    if home is not None:
+        # the one before the first arming, as ``quadlink fly`` reads it (PX4 moves home at arming)
+        armed_at = next((t for t, on in v.armed if on), np.inf)
+        k = max(int(np.searchsorted(_seconds(home.t_us), armed_at)) - 1, 0)
+        v.home = (
+            float(home.fields["latitude"][k]) * 1e-7,
+            float(home.fields["longitude"][k]) * 1e-7,
+            float(home.fields["altitude"][k]) * 1e-3,
+        )
     v.texts = _texts(_rows(log, "STATUSTEXT", sysid))
     v.counts = {name: n for (s, _c, name), n in log.counts.items() if s == sysid}
     v.messages = sum(v.counts.values())

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import socket
 import sys
 import time
 from collections.abc import Callable
@@ -230,11 +231,24 @@ def _what_if(
 
 
 # ---------------------------------------------------------------------- playback
+def _check_host(url: str) -> None:
+    """A UDP or TCP URL's host must resolve: pymavlink would retry the lookup on every packet."""
+    parts = url.split(":")
+    if parts[0] not in ("udpout", "udpin", "udp", "tcp", "tcpin", "udpbcast") or len(parts) < 3:
+        return
+    try:
+        socket.getaddrinfo(parts[1], None)
+    except OSError as exc:
+        raise QuadlinkError(f"--play {url}: cannot resolve the host {parts[1]!r}: {exc}") from None
+
+
 def _play(flog: FlightLog, url: str, speed: float, quiet: bool, log: Log) -> int:
     if flog.format != "tlog":
         raise QuadlinkError(f"--play: expected a .tlog (MAVLink packets to send), got a {flog.format} log")
     from ..mavlink.playback import play
     from ..mavlink.tlog import read_tlog
+
+    _check_host(url)
 
     packets = [p for path in flog.paths for p in read_tlog(path, []).packets()]
     sysids = set(flog.vehicles)

@@ -119,6 +119,7 @@ def _extra(f: Flight) -> dict[str, Any]:
         "log": dict(log.stats),
         "log_problems": list(log.problems),
         "events": events,
+        "vehicles_lost": sorted({str(e["vehicle"]) for e in events if str(e["what"]).startswith("lost")}),
         "link": {m.name: link_stats(f, m, end) for m in f.members},
         "modes_s": {m.name: time_in_modes(f, m, end) for m in f.members},
     }
@@ -163,7 +164,14 @@ def link_stats(f: Flight, m: Member, log_end_s: float) -> dict[str, Any]:
 
 def _rate(t: Array) -> dict[str, float | int | None]:
     if t.size < 2:
-        return {"count": int(t.size), "rate_hz": None, "interval_ms_median": None, "jitter_ms": None}
+        return {
+            "count": int(t.size),
+            "rate_hz": None,
+            "interval_ms_median": None,
+            "interval_ms_p99": None,
+            "interval_ms_max": None,
+            "jitter_ms": None,
+        }
     d = np.diff(t) * 1e3
     return {
         "count": int(t.size),

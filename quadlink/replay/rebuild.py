@@ -453,6 +453,9 @@ def _all_samples(f: Flight, m: Member, lo: float, hi: float) -> None:
     """Every position report in [lo, hi) of log time, with the attitude newest at it."""
     kin, att = m.log.kinematic, m.log.attitude
     keep = np.nonzero((kin.t_s >= lo) & (kin.t_s < hi))[0]
+    if kin.stamp_ms.size and np.all(np.isfinite(kin.stamp_ms)):
+        # one report per stamp: a ground station logging two links logs each twice
+        keep = np.intersect1d(keep, accepted(kin.stamp_ms, strict=True))
     if keep.size == 0 or att.t_s.size == 0:
         return
     ja = np.clip(np.searchsorted(att.t_s, kin.t_s[keep], side="right") - 1, 0, att.t_s.size - 1)

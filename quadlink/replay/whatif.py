@@ -94,7 +94,8 @@ def what_if(
 
 
 def _state(m: Member, s: Scenario, gains: GainSet, default_hover: float) -> _State:
-    hover = m.hover_throttle if m.hover_throttle is not None else default_hover
+    configured = next((c.hover_throttle for c in s.vehicles if c.name == m.name), None)
+    hover = m.hover_throttle or configured or default_hover  # logged, configured, or a guess
     weight = m.weight_n if m.weight_n is not None else s.airframe.mass_kg * 9.81
     profile = ThrustProfile(hover, weight)
     limits = Limits(

@@ -403,3 +403,38 @@ def test_a_config_that_is_not_the_flights_is_refused(
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and "reference: expected the config this flight was flown with" in err[-1]
     assert not (tmp_path / "r").exists()
+
+
+def test_a_log_of_positions_only_and_rates_only_setpoints(tmp_path: Path) -> None:
+    """A minimal log (heartbeats and positions, setpoints that ask for body rates only) still
+    gives a track, modes and link figures; a rates-only setpoint is not drawn as an attitude."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav
+
+    from quadlink.flightlog import TlogWriter
+
+    vehicle, gcs = (
+        mav.MAVLink(None, srcSystem=3, srcComponent=1),
+        mav.MAVLink(None, srcSystem=255, srcComponent=190),
+    )
+    path = tmp_path / "minimal.tlog"
+    with TlogWriter(path) as log:
+        for k in range(500):  # 10 s at 50 Hz, climbing at 0.5 m/s
+            t = 1.7e9 + k * 0.02
+            if k % 50 == 0:
+                hb = mav.MAVLink_heartbeat_message(2, 12, 1 | 128, (6 << 16), 4, 3)
+                log.write(hb.pack(vehicle), t)
+            pos = mav.MAVLink_local_position_ned_message(k * 20, 1.0, 2.0, -0.01 * k, 0.0, 0.0, -0.5)
+            log.write(pos.pack(vehicle), t)
+            sp = mav.MAVLink_set_attitude_target_message(0, 3, 1, 128, [1, 0, 0, 0], 0.1, 0, 0, 0.5)
+            log.write(sp.pack(gcs), t + 0.001)
+    code, doc = _replay(str(path), "--out", str(tmp_path / "r"))
+    assert code == 0
+    from quadlink.replay.load import read_logs
+    from quadlink.replay.rebuild import rebuild
+
+    track = rebuild(read_logs([path]), None).members[0].track
+    assert len(track.t) == 500 and track.pos[-1][2] == pytest.approx(4.99, abs=1e-5)  # z up
+    assert doc["link"]["sysid3"]["setpoints"]["count"] == 0  # rates only: no attitude to show
+    assert doc["link"]["sysid3"]["telemetry"]["rate_hz"] == pytest.approx(50.0)
+    assert doc["modes_s"]["sysid3"]["OFFBOARD"] == pytest.approx(10.0, abs=0.05)
+    assert (tmp_path / "r" / "trajectory_3d.png").exists() and not (tmp_path / "r" / "attitude.png").exists()

@@ -214,7 +214,14 @@ def _attitude(quat: Columns | None, euler: Columns | None) -> Attitudes:
     )
 
 
+ATTITUDE_IGNORE = 128  # ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE: a rates-only setpoint
+
+
 def _setpoints(c: Columns | None) -> Setpoints:
+    """Attitude setpoints; rates-only ones (their quaternion ignored) hold no attitude."""
+    if c is not None and "type_mask" in c.fields:
+        has = (c.fields["type_mask"].astype(np.int64) & ATTITUDE_IGNORE) == 0
+        c = _take(c, has) if np.any(has) else None
     if c is None:
         return Setpoints()
     q = c.fields["q"].astype(np.float64)

@@ -151,10 +151,15 @@ def track_rows(f: Flight) -> list[list[str]]:
                 f"{tr.t[-1] - tr.t[0]:.1f}",
                 f"{float(np.sum(np.linalg.norm(np.diff(pos, axis=0), axis=1))):.1f}",
                 f"{float(np.max(np.linalg.norm(vel, axis=1))):.2f}",
-                f"{math.degrees(float(np.nanmax(tr.tilt))):.1f}",
+                _max_deg(tr.tilt),
             ]
         )
     return rows
+
+
+def _max_deg(angles: list[float]) -> str:
+    a = np.array(angles, dtype=np.float64)
+    return "-" if not np.any(np.isfinite(a)) else f"{math.degrees(float(np.nanmax(a))):.1f}"
 
 
 # ---------------------------------------------------------------------- figures' input

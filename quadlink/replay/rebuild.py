@@ -456,10 +456,14 @@ def _all_samples(f: Flight, m: Member, lo: float, hi: float) -> None:
     if kin.stamp_ms.size and np.all(np.isfinite(kin.stamp_ms)):
         # one report per stamp: a ground station logging two links logs each twice
         keep = np.intersect1d(keep, accepted(kin.stamp_ms, strict=True))
-    if keep.size == 0 or att.t_s.size == 0:
+    if keep.size == 0:
         return
-    ja = np.clip(np.searchsorted(att.t_s, kin.t_s[keep], side="right") - 1, 0, att.t_s.size - 1)
-    euler = att.euler_enu_flu[ja]
+    if att.t_s.size:
+        ja = np.clip(np.searchsorted(att.t_s, kin.t_s[keep], side="right") - 1, 0, att.t_s.size - 1)
+        euler = att.euler_enu_flu[ja]
+    else:  # a log without attitude: the track still is one (tilt and heading unknown)
+        ja = np.zeros(keep.size, dtype=np.int64)
+        euler = np.full((keep.size, 3), math.nan)
     tilt = np.arccos(np.clip(np.cos(euler[:, 0]) * np.cos(euler[:, 1]), -1.0, 1.0))
     pos = m.origin_enu + kin.pos_local_enu[keep]
     t = f.sample_time(m, kin.t_s[keep], kin.stamp_ms[keep])

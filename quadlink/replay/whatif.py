@@ -163,9 +163,11 @@ def _kinematics(st: _State, row: int) -> Kinematics:
     """The tick's state as the flight loop built it from the telemetry."""
     m, tr = st.m, st.m.track
     # The yaw rate of the attitude report the tick used: the flight's own scalar path.
-    roll, pitch, _yaw = (float(x) for x in _euler_at(m, row))
-    rates = _rates_at(m, row)
-    yaw_rate = float(frames.body_rates_frd_to_euler_rates_enu_flu(roll, pitch, frames.flu_to_frd(rates))[2])
+    yaw_rate = 0.0  # a log without attitude reports none
+    if m.log.attitude.t_s.size:
+        roll, pitch, _yaw = (float(x) for x in _euler_at(m, row))
+        rates = frames.flu_to_frd(_rates_at(m, row))
+        yaw_rate = float(frames.body_rates_frd_to_euler_rates_enu_flu(roll, pitch, rates)[2])
     accel = st.last.accel if st.last is not None else np.zeros(3)
     return Kinematics(tr.t[row], tr.pos[row].copy(), tr.vel[row].copy(), tr.yaw[row], yaw_rate, accel)
 

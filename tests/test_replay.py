@@ -110,8 +110,8 @@ def test_what_if_with_the_flown_gains_gives_back_the_flown_setpoints(
     for name, v in doc["what_if"]["vehicles"].items():
         assert v["compared"] == v["ticks"] >= ticks[name] - 1, name  # every tick re-run
         # the logged setpoints are float32: rounding is ~1e-7 of the value
-        # float32 rounding of the logged values (and of the logged horizon, through the laws)
-        assert max(v["max_abs_rad"]) < 1e-6 and v["thrust_max_abs"] < 1e-6, (name, v)
+        # the float32 rounding of the logged setpoints (~6e-8 of their value)
+        assert max(v["max_abs_rad"]) < 2e-7 and v["thrust_max_abs"] < 2e-7, (name, v)
     assert (out / "whatif.png").stat().st_size > 1000
 
 

@@ -471,6 +471,7 @@ class Flight(FlightIO):
                     [thrust, cmd.flags, horizon],
                     k.pos,
                     desired,
+                    [horizon - float(np.float32(horizon))],
                 ]
             )
             self.log_message(codec.signals(v.index, stamp_ms, values))

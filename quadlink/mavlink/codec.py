@@ -57,6 +57,7 @@ SIGNAL_FIELDS = (
     "des_x_m",
     "des_y_m",
     "des_z_m",
+    "horizon_lo_s",  # horizon_s - float32(horizon_s): the horizon to float64, for the what-if
 )
 WORLD_NAME = "ql_world"  # DEBUG_FLOAT_ARRAY.name of a vehicle's world placement (mission start)
 WORLD_FIELDS = (

@@ -130,6 +130,8 @@ def _ticks(f: Flight) -> list[_Tick]:
             if sig is not None and f.t0_ms is not None:
                 seq = int(sig.seq[sig_row])
                 horizon = float(sig.values[sig_row, _SIG["horizon_s"]])
+                if sig.values.shape[1] > _SIG["horizon_lo_s"]:  # logs since the field was added
+                    horizon += float(sig.values[sig_row, _SIG["horizon_lo_s"]])
             else:
                 seq = int(m.log.kinematic.seq[m.kin_rows[row]]) if _file_ordered(f) else -1
                 horizon = 0.0

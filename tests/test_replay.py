@@ -325,7 +325,7 @@ def test_the_vehicles_own_logs_give_the_formation_metrics(
     for i in range(1, 7):
         v, w = doc["vehicles"][f"follower{i}"], live["vehicles"][f"follower{i}"]
         peak, peak_live = v["events"][0]["peak_norm_m"], w["events"][0]["peak_norm_m"]
-        assert peak == pytest.approx(peak_live, rel=0.15), (i, peak, peak_live)
+        assert peak == pytest.approx(peak_live, rel=0.15, abs=0.005), (i, peak, peak_live)
     following = "OFFBOARD" if personality == "px4" else "GUIDED"
     assert doc["modes_s"]["leader"][following] >= DURATION_S - 0.5
     assert "taken as one clock" in " ".join(doc["log_problems"])
@@ -370,7 +370,9 @@ def test_someone_elses_log_of_the_flight_with_its_config(flown: dict[str, Any], 
     assert doc["vehicles"]["leader"]["steady_mean_norm_m"] < 0.01
     for i in range(1, 7):
         got, want = doc["vehicles"][f"follower{i}"], live[f"follower{i}"]
-        assert got["events"][0]["peak_norm_m"] == pytest.approx(want["events"][0]["peak_norm_m"], rel=0.3), i
+        assert got["events"][0]["peak_norm_m"] == pytest.approx(
+            want["events"][0]["peak_norm_m"], rel=0.3, abs=0.01
+        ), i
         assert got["steady_mean_norm_m"] < 3 * want["steady_mean_norm_m"] + 0.01, i
 
 

@@ -152,3 +152,12 @@ class FlightLog:
     quadlink: QuadlinkRecords | None = None  # None: not a quadlink log
     problems: list[str] = field(default_factory=list)  # bad data found and skipped, one line each
     stats: dict[str, float | int] = field(default_factory=dict)  # bytes, messages, seconds, ...
+
+
+def one_vehicle(path: str, fmt: str, v: VehicleLog, problems: list[str], size: int) -> FlightLog:
+    """The FlightLog of an onboard log (ULog, dataflash): one vehicle, its own file."""
+    span = v.span_s()
+    stats: dict[str, float | int] = {"bytes": size, "messages": v.messages}
+    if span is not None:
+        stats["seconds"] = span[1] - span[0]
+    return FlightLog(paths=[path], format=fmt, vehicles={v.sysid: v}, problems=problems, stats=stats)

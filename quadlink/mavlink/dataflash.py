@@ -33,7 +33,8 @@ from pymavlink import DFReader
 
 from .. import frames
 from ..errors import QuadlinkError
-from ..flightdata import Attitudes, FlightLog, Geodetics, Kinematic, Setpoints, Text, VehicleLog
+from ..flightdata import Attitudes, FlightLog, Geodetics, Kinematic, Setpoints, Text, VehicleLog, one_vehicle
+from . import modes
 
 Array = NDArray[np.float64]
 
@@ -41,35 +42,6 @@ HEAD = b"\xa3\x95\x80"  # a dataflash log opens with the FMT record that defines
 RATE_MATCH_S = 0.05  # a rate or throttle sample this close to an attitude sample goes with it
 EV_ARMED, EV_DISARMED = 10, 11
 MSG_SEVERITY = 6  # MAV_SEVERITY_INFO: MSG records carry none
-# Copter's flight modes (ArduCopter/mode.h), by the number MODE.ModeNum logs.
-COPTER_MODES = {
-    0: "STABILIZE",
-    1: "ACRO",
-    2: "ALT_HOLD",
-    3: "AUTO",
-    4: "GUIDED",
-    5: "LOITER",
-    6: "RTL",
-    7: "CIRCLE",
-    9: "LAND",
-    11: "DRIFT",
-    13: "SPORT",
-    14: "FLIP",
-    15: "AUTOTUNE",
-    16: "POSHOLD",
-    17: "BRAKE",
-    18: "THROW",
-    19: "AVOID_ADSB",
-    20: "GUIDED_NOGPS",
-    21: "SMART_RTL",
-    22: "FLOWHOLD",
-    23: "FOLLOW",
-    24: "ZIGZAG",
-    25: "SYSTEMID",
-    26: "AUTOROTATE",
-    27: "AUTO_RTL",
-    28: "TURTLE",
-}
 
 # The columns read of each message type (a column a log lacks reads as NaN).
 COLUMNS: dict[str, tuple[str, ...]] = {
@@ -114,11 +86,7 @@ def read_dataflash(path: str | Path) -> FlightLog:
     v.texts = texts
     v.counts = {k: int(t.shape[0]) for k, t in tables.items() if t.size}
     v.messages = sum(v.counts.values()) + len(texts)
-    span = v.span_s()
-    stats: dict[str, float | int] = {"bytes": size, "messages": v.messages}
-    if span is not None:
-        stats["seconds"] = span[1] - span[0]
-    return FlightLog(paths=[name], format="dataflash", vehicles={sysid: v}, problems=problems, stats=stats)
+    return one_vehicle(name, "dataflash", v, problems, size)
 
 
 # --- the file -----------------------------------------------------------------------------
@@ -351,7 +319,7 @@ def _changes(events: list[tuple[float, Any]]) -> list[tuple[float, Any]]:
 def _mode_name(mode: float, mode_num: float) -> str:
     """Copter's name of a MODE record's number (ModeNum; Mode in logs without it)."""
     number = int(mode_num if math.isfinite(mode_num) else mode)
-    return COPTER_MODES.get(number, str(number))
+    return modes.COPTER_MODES.get(number, str(number))
 
 
 def _modes(mode: Array) -> list[tuple[float, str]]:
@@ -364,4 +332,4 @@ def _armed(arm: Array, ev: Array) -> list[tuple[float, bool]]:
     return _changes(events)
 
 
-__all__ = ["COPTER_MODES", "read_dataflash"]
+__all__ = ["read_dataflash"]

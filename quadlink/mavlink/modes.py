@@ -8,7 +8,8 @@ PX4_OFFBOARD_MAIN = 6
 PX4_AUTO_MAIN = 4
 _PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED", 8: "RATTITUDE"}
 _PX4_AUTO = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW_TARGET"}
-_COPTER = {
+# Copter's flight modes (ArduCopter/mode.h): HEARTBEAT.custom_mode, and dataflash MODE.ModeNum.
+COPTER_MODES = {
     0: "STABILIZE",
     1: "ACRO",
     2: "ALT_HOLD",
@@ -20,11 +21,21 @@ _COPTER = {
     9: "LAND",
     11: "DRIFT",
     13: "SPORT",
+    14: "FLIP",
+    15: "AUTOTUNE",
     16: "POSHOLD",
     17: "BRAKE",
     18: "THROW",
+    19: "AVOID_ADSB",
     20: "GUIDED_NOGPS",
     21: "SMART_RTL",
+    22: "FLOWHOLD",
+    23: "FOLLOW",
+    24: "ZIGZAG",
+    25: "SYSTEMID",
+    26: "AUTOROTATE",
+    27: "AUTO_RTL",
+    28: "TURTLE",
 }
 _CUSTOM_MODE_ENABLED = 1  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 
@@ -39,7 +50,7 @@ def mode_name(autopilot: str | None, base_mode: int, custom_mode: int) -> str:
             return f"AUTO.{_PX4_AUTO.get(sub, str(sub))}"
         return _PX4_MAIN.get(main, str(main))
     if autopilot == ARDUPILOT:
-        return _COPTER.get(custom_mode, str(custom_mode))
+        return COPTER_MODES.get(custom_mode, str(custom_mode))
     return str(custom_mode)
 
 

@@ -34,7 +34,7 @@ from pyulog import ULog
 
 from .. import frames
 from ..errors import QuadlinkError
-from ..flightdata import Attitudes, FlightLog, Geodetics, Kinematic, Setpoints, Text, VehicleLog
+from ..flightdata import Attitudes, FlightLog, Geodetics, Kinematic, Setpoints, Text, VehicleLog, one_vehicle
 
 Array = NDArray[np.float64]
 Columns = dict[str, NDArray[Any]]
@@ -104,11 +104,7 @@ def read_ulog(path: str | Path) -> FlightLog:
         for d in ulog.data_list
     }
     v.messages = sum(v.counts.values()) + len(v.texts)
-    span = v.span_s()
-    stats: dict[str, float | int] = {"bytes": len(data), "messages": v.messages}
-    if span is not None:
-        stats["seconds"] = span[1] - span[0]
-    return FlightLog(paths=[name], format="ulog", vehicles={sysid: v}, problems=problems, stats=stats)
+    return one_vehicle(name, "ulog", v, problems, len(data))
 
 
 # --- the file -----------------------------------------------------------------------------

@@ -33,6 +33,9 @@ class Node:
         raise QuadlinkError(f"{self.source}: {key or '(top level)'}: {msg}")
 
     def has(self, name: str) -> bool:
+        """Whether an optional key is given; either way it is one this node knows (every caller
+        reads it when it is there), so an error about a misspelt key lists it."""
+        self.used.add(name)
         return name in self.data
 
     def raw(self, name: str, default: Any = None) -> Any:

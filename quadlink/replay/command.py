@@ -267,7 +267,7 @@ def _play(flog: FlightLog, url: str, speed: float, quiet: bool, log: Log) -> int
         print(f"\r  {done:7.1f} / {total:.1f} s of the log", end="", file=sys.stderr, flush=True)
 
     stats = play(packets, url, speed=speed, sysids=sysids, progress=progress)
-    if not quiet:
-        print(file=sys.stderr)
+    if not quiet and last[0]:
+        print(file=sys.stderr)  # end the progress line
     print(f"OK: played {stats.packets} packets ({stats.seconds:.1f} s) onto {url}")
     return 0

@@ -140,10 +140,22 @@ def link_stats(f: Flight, m: Member, log_end_s: float) -> dict[str, Any]:
     clock where its messages carry one, and whether it vanished before the log ended."""
     v = m.log
     out: dict[str, Any] = {"sysid": v.sysid, "autopilot": v.autopilot, "messages": v.messages}
-    out["setpoints"] = _rate(f.to_track_time(v.sent.t_s, m))
     stamped = v.kinematic.stamp_ms.size > 0 and bool(np.all(np.isfinite(v.kinematic.stamp_ms)))
     clock = v.kinematic.stamp_ms * 1e-3 if stamped else f.to_track_time(v.kinematic.t_s, m)
-    out["telemetry"] = _rate(clock)
+    sent_t = f.to_track_time(v.sent.t_s, m)
+    if f.mission_clock and m.track.t:
+        # rates over the mission only: before it the loop compiles, connects and checks, and
+        # the vehicle's clock may run free (a gap there is reported below, not as jitter)
+        lo, hi = 0.0, m.track.t[-1]
+        sent_t = sent_t[(sent_t >= lo) & (sent_t <= hi)]
+        t_mission = f.sample_time(m, v.kinematic.t_s, v.kinematic.stamp_ms)
+        tel_t = clock[(t_mission >= lo) & (t_mission <= hi)]
+        out["rates_over"] = "mission"
+    else:
+        tel_t = clock
+        out["rates_over"] = "log"
+    out["setpoints"] = _rate(sent_t)
+    out["telemetry"] = _rate(tel_t)
     order_t = v.kinematic.t_s
     gaps = []
     if clock.size > 1:

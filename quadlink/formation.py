@@ -68,6 +68,16 @@ class StaticOffsets:
         return d.copy(), np.zeros((t.size, self.count, 3))
 
 
+def offsets_in_world(offset: Array, leader_yaw: Array | float) -> Array:
+    """Body-frame (leader heading) slot offsets (..., 3) [m] turned into the world frame by the
+    leader's yaw (...,) [rad] (Eq. 53-54): where a slot is, relative to the leader."""
+    off = np.asarray(offset, dtype=np.float64)
+    c, s = np.cos(leader_yaw), np.sin(leader_yaw)
+    return np.stack(
+        [c * off[..., 0] - s * off[..., 1], s * off[..., 0] + c * off[..., 1], off[..., 2]], axis=-1
+    )
+
+
 def slot_positions(formation: Formation, leader_pos: Array, leader_yaw: float, t: float = 0.0) -> Array:
     """World positions (count, 3) of the formation's slots: Eq. (66) at t = 0."""
     d, _ = formation.offsets(np.array([t]))

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..config import Scenario
+from ..formation import offsets_in_world
 from ..metrics import vehicle_metrics
 
 Array = NDArray[np.float64]
@@ -78,8 +79,7 @@ def follower_errors(
     lead_pos = np.array(leader.pos)[j] + np.array(leader.vel)[j] * dt
     yaw = np.array(leader.yaw)[j]
     off = s.formation.offsets(t)[0][:, slot]
-    c, sn = np.cos(yaw), np.sin(yaw)
-    rotated = np.stack([c * off[:, 0] - sn * off[:, 1], sn * off[:, 0] + c * off[:, 1], off[:, 2]], axis=1)
+    rotated = offsets_in_world(off, yaw)
     err: Array = lead_pos + rotated - np.array(track.pos)[keep]
     return t, err, keep
 

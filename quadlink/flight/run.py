@@ -21,6 +21,7 @@ from ..config import Scenario
 from ..control.leader import Limits
 from ..errors import FlightError
 from ..flightlog import TlogWriter
+from ..formation import offsets_in_world
 from ..mavlink import codec, mav
 from ..mavlink.connection import Link
 from ..mavlink.session import PX4, Session
@@ -485,8 +486,7 @@ class Flight(FlightIO):
         if lk is None:
             return np.full(3, math.nan)
         off = self._offsets(k.t)[0][0, self._slot(v)]
-        c, sn = math.cos(lk.yaw), math.sin(lk.yaw)
-        return lk.pos + np.array([c * off[0] - sn * off[1], sn * off[0] + c * off[1], off[2]])
+        return lk.pos + offsets_in_world(off, lk.yaw)
 
     def _maybe_timesync(self, v: FlightVehicle, stamp_ms: int) -> None:
         due = self._next_timesync.get(v.index, -math.inf)

@@ -21,6 +21,7 @@ from ..config import Scenario
 from ..errors import QuadlinkError
 from ..flight.record import Track
 from ..flightdata import FlightLog, QuadlinkRecords, VehicleLog
+from ..formation import offsets_in_world
 from ..frames import geodetic_to_enu
 from ..mavlink.codec import SIGNAL_FIELDS
 from ..mavlink.modes import follows_setpoints_name
@@ -338,7 +339,6 @@ def _alignment_cost(f: Flight, s: Scenario) -> Callable[[float], float]:
             np.concatenate(poss),
         )
         slot_f = np.concatenate(slots)
-        c, sn = np.cos(yaw_f), np.sin(yaw_f)
 
     def cost(delta: float) -> float:
         # medians: the samples before the mission (the fleet idling in OFFBOARD while another
@@ -346,7 +346,7 @@ def _alignment_cost(f: Flight, s: Scenario) -> Callable[[float], float]:
         total = float(np.median(np.sum((s.reference(lt_n - delta).pos + shift - lpos_n) ** 2, axis=1)))
         if ts:
             off = s.formation.offsets(t_f - delta)[0][np.arange(t_f.size), slot_f]
-            rot = np.stack([c * off[:, 0] - sn * off[:, 1], sn * off[:, 0] + c * off[:, 1], off[:, 2]], 1)
+            rot = offsets_in_world(off, yaw_f)
             # the leader tracks its reference within millimetres: it sets the time where its
             # reference moves; the followers (whose errors are larger) only where it does not
             total += FOLLOWER_WEIGHT * float(np.median(np.sum((at_f + rot - pos_f) ** 2, axis=1)))

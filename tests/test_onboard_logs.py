@@ -64,17 +64,25 @@ def _start(personality: str, folder: Path) -> tuple[subprocess.Popen[str], int]:
     return p, base
 
 
-def _stream(c: Client, thrust: float, seconds: float, telemetry: dict[str, list[Any]]) -> None:
-    """Send the flown attitude at 50 Hz (wall), keeping every telemetry message of RECORDED."""
-    end = time.monotonic() + seconds
+def _stream(c: Client, thrust: float, sim_s: float, telemetry: dict[str, list[Any]]) -> None:
+    """Send the flown attitude at 50 Hz (wall) for sim_s of the vehicle's own time (a loaded
+    machine slows the simulator, not what it must have done), keeping every telemetry message
+    of RECORDED."""
+    wall_end = time.monotonic() + 60.0
+    first_ms: int | None = None
     due = 0.0
-    while (now := time.monotonic()) < end:
+    while (now := time.monotonic()) < wall_end:
         if now >= due:
             c.attitude(Q_FLOWN, thrust)
             due = now + 0.02
         m = c.conn.recv_match(blocking=True, timeout=0.005)
-        if m is not None and m.get_srcSystem() == c.sysid and m.get_type() in RECORDED:
-            telemetry.setdefault(m.get_type(), []).append(m)
+        if m is None or m.get_srcSystem() != c.sysid or m.get_type() not in RECORDED:
+            continue
+        telemetry.setdefault(m.get_type(), []).append(m)
+        first_ms = m.time_boot_ms if first_ms is None else first_ms
+        if m.time_boot_ms - first_ms >= sim_s * 1000.0:
+            return
+    raise TimeoutError(f"the vehicle's clock did not run {sim_s:g} s within a minute")
 
 
 def _fly_px4(base: int) -> dict[str, list[Any]]:
@@ -83,9 +91,9 @@ def _fly_px4(base: int) -> dict[str, list[Any]]:
     try:
         c.wait("HEARTBEAT")
         assert c.arm() == 0
-        _stream(c, THRUST["px4"], 0.4, telemetry)  # > 1 s simulated: OFFBOARD is allowed
+        _stream(c, THRUST["px4"], 1.6, telemetry)  # > 1 s of setpoints: OFFBOARD is allowed
         assert c.px4_mode(6) == 0  # OFFBOARD
-        _stream(c, THRUST["px4"], 1.5, telemetry)
+        _stream(c, THRUST["px4"], 6.0, telemetry)
     finally:
         c.close()
     return telemetry
@@ -99,7 +107,7 @@ def _fly_ardupilot(base: int) -> dict[str, list[Any]]:
         assert c.ap_mode(4) == 0  # GUIDED
         assert c.param_set("GUID_OPTIONS", 8) == 8  # SET_ATTITUDE_TARGET thrust is throttle
         assert c.arm() == 0
-        _stream(c, THRUST["ardupilot"], 1.5, telemetry)
+        _stream(c, THRUST["ardupilot"], 6.0, telemetry)
     finally:
         c.close()
     return telemetry

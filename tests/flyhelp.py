@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 from typing import Any
 
 import yaml
+from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from quadlink import cli
+from quadlink.mavlink.codec import SIGNALS_NAME
 
 ROOT = Path(__file__).resolve().parents[1]
 FORMATION = ROOT / "configs" / "formation.yaml"
@@ -51,3 +54,61 @@ def pulse_peaks(doc: dict[str, Any], t_event: float) -> dict[str, tuple[float, f
         if e is not None:  # a vehicle that stopped flying before the event has none
             out[name] = (e["peak_norm_m"], e["settle_s"])
     return out
+
+
+def tick_records(msgs: list[Any], index: int) -> list[Any]:
+    """The control ticks' signal records (DEBUG_FLOAT_ARRAY ``ql_ctl``) of vehicle index, told
+    apart by name: ``ql_world`` records share the array id."""
+    return [
+        m
+        for m in msgs
+        if m.get_type() == "DEBUG_FLOAT_ARRAY" and m.name == SIGNALS_NAME and m.array_id == index
+    ]
+
+
+class TlogTail:
+    """Follows a flight log as ``quadlink fly`` writes it (record by record: an 8-byte
+    timestamp, then one MAVLink packet) and gives the newest mission time its ticks logged.
+    Tests time their actions by this, the flight's own clock, not by wall-clock sleeps."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._offset = 0
+        self._buf = b""
+        self._parser = mav.MAVLink(None)
+        self.mission_s: float | None = None
+
+    def poll(self) -> float | None:
+        if not self.path.exists():
+            return None
+        with self.path.open("rb") as f:
+            f.seek(self._offset)
+            chunk = f.read()
+        self._offset += len(chunk)
+        self._buf += chunk
+        while len(self._buf) >= 8 + 3:
+            magic, length = self._buf[8], self._buf[9]
+            if magic == 0xFD:
+                size = 12 + length + (13 if self._buf[10] & 1 else 0)
+            elif magic == 0xFE:
+                size = 8 + length
+            else:  # not a record start: the log is not ours, or is damaged
+                raise AssertionError(f"{self.path}: no MAVLink packet at offset {self._offset - len(self._buf)}")
+            if len(self._buf) < 8 + size:
+                break
+            packet, self._buf = self._buf[8 : 8 + size], self._buf[8 + size :]
+            m = self._parser.decode(bytearray(packet))
+            if m.get_type() == "DEBUG_FLOAT_ARRAY" and m.name == SIGNALS_NAME:
+                self.mission_s = max(self.mission_s or 0.0, float(m.data[0]))
+        return self.mission_s
+
+    def wait_for(self, mission_s: float, give_up_wall_s: float = 600.0) -> float:
+        """Blocks until a tick at or after mission_s is logged; returns the newest mission time.
+        The wall-clock bound only stops a test that would otherwise hang."""
+        deadline = time.monotonic() + give_up_wall_s
+        while time.monotonic() < deadline:
+            now = self.poll()
+            if now is not None and now >= mission_s:
+                return now
+            time.sleep(0.02)
+        raise AssertionError(f"{self.path}: mission time {mission_s} s never logged")

@@ -218,8 +218,12 @@ def test_a_link_survives_garbage_and_counts_it(tmp_path: Path) -> None:
             b"\xfd",
         ):
             tx.sendto(data, ("127.0.0.1", port))
-        time.sleep(0.1)
-        msgs = link.recv()
+        # loopback datagrams are queued by sendto itself; the loop only bounds a stuck read
+        msgs = []
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and sum(m.get_type() == "LOCAL_POSITION_NED" for m in msgs) < 3:
+            msgs += link.recv()
+            time.sleep(0.01)
     finally:
         tx.close()
         link.close()

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from tests.flyhelp import ROOT, fly, formation_config, pulse_peaks
+from tests.flyhelp import ROOT, TlogTail, fly, formation_config, pulse_peaks, tick_records
 
 
 def _read_tlog(path: Path) -> list:
@@ -142,7 +142,7 @@ def test_a_follower_link_cut_for_5_s(tmp_path: Path) -> None:
     modes = [m.custom_mode for m in msgs if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 3]
     assert (4 << 16 | 3 << 24) in modes[modes.index(6 << 16) :]
     lost_at = what[0]["t_s"]
-    sent = [m for m in msgs if m.get_type() == "DEBUG_FLOAT_ARRAY" and m.array_id == 2]
+    sent = tick_records(msgs, 2)
     assert sent and max(m.data[0] for m in sent) < lost_at
 
 
@@ -187,9 +187,9 @@ def test_preflight_refuses_a_formation_outside_its_geofence(tmp_path: Path) -> N
     assert not [m for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 400]
 
 
-def _fly_in_background(out: Path, log_bytes: int, *args: str) -> subprocess.Popen[str]:
+def _fly_in_background(out: Path, mission_s: float, *args: str) -> subprocess.Popen[str]:
     """``quadlink fly`` on the shipped config in a subprocess, returned once its flight log
-    holds log_bytes (well into the mission)."""
+    holds a control tick at mission_s (well into the mission), however long compiling takes."""
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -206,23 +206,19 @@ def _fly_in_background(out: Path, log_bytes: int, *args: str) -> subprocess.Pope
         stderr=subprocess.PIPE,
         text=True,
     )
-    tlog = out / "flight.tlog"
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and (not tlog.exists() or tlog.stat().st_size < log_bytes):
-        if proc.poll() is not None:
-            break
-        time.sleep(0.2)
-    if not (tlog.exists() and tlog.stat().st_size >= log_bytes):
-        proc.kill()
-        raise AssertionError(
-            f"the flight log never reached {log_bytes} bytes: {proc.communicate()[1][-1500:]}"
-        )
-    return proc
+    tail = TlogTail(out / "flight.tlog")
+    deadline = time.monotonic() + 900  # only against a hang: a cold compile on a slow machine is minutes
+    while time.monotonic() < deadline and proc.poll() is None:
+        if (tail.poll() or 0.0) >= mission_s:
+            return proc
+        time.sleep(0.05)
+    proc.kill()
+    raise AssertionError(f"the flight never reached mission time {mission_s} s: {proc.communicate()[1][-1500:]}")
 
 
 def test_kill_9_leaves_a_readable_log_and_no_simulator(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    proc = _fly_in_background(out, 400_000, "--quiet")
+    proc = _fly_in_background(out, 4.0, "--quiet")
     proc.send_signal(signal.SIGKILL)
     proc.communicate(timeout=10)
     msgs = _read_tlog(out / "flight.tlog")
@@ -236,7 +232,7 @@ def test_kill_9_leaves_a_readable_log_and_no_simulator(tmp_path: Path) -> None:
 
 def test_ctrl_c_lands_and_writes_the_metrics(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    proc = _fly_in_background(out, 600_000)
+    proc = _fly_in_background(out, 6.0)
     try:
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=120)
@@ -266,17 +262,11 @@ def test_a_vehicle_taken_over_is_released_not_fought(tmp_path: Path) -> None:
     took_over: list[float] = []
 
     def ground_station() -> None:
-        log = out / "sitl-mock.log"
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            text = log.read_text() if log.exists() else ""
-            if "scenario clock starts" in text:
-                break
-            time.sleep(0.05)
-        else:
-            return
-        base = int(re.search(r"base port (\d+)", text).group(1))  # type: ignore[union-attr]
-        time.sleep(1.0)
+        # takes over at 5 s of mission time, whatever the machine's speed: the flight's own
+        # log says when that is (the fleet runs in lockstep, so a wall-clock sleep would land
+        # at a mission time that depends on how fast this machine is)
+        TlogTail(out / "flight.tlog").wait_for(5.0)
+        base = int(re.search(r"base port (\d+)", (out / "sitl-mock.log").read_text()).group(1))  # type: ignore[union-attr]
         gcs = mavutil.mavlink_connection(
             f"udpout:127.0.0.1:{base + 4030 + 1}", source_system=250, dialect="ardupilotmega"
         )
@@ -292,7 +282,8 @@ def test_a_vehicle_taken_over_is_released_not_fought(tmp_path: Path) -> None:
     ev = [e for e in doc["events"] if e["vehicle"] == "follower1"]
     assert ev and ev[0]["what"] == "left offboard (now AUTO.LOITER): released, not fought"
     msgs = _read_tlog(out / "flight.tlog")
-    ticks = [m.data[0] for m in msgs if m.get_type() == "DEBUG_FLOAT_ARRAY" and m.array_id == 1]
+    ticks = [m.data[0] for m in tick_records(msgs, 1)]
+    assert 5.0 <= ev[0]["t_s"] < 12.0, ev
     assert ticks and max(ticks) <= ev[0]["t_s"] + 1e-6
     assert doc["vehicles"]["follower2"]["samples"] > doc["vehicles"]["follower1"]["samples"]
 
@@ -342,7 +333,7 @@ def test_a_short_dropout_resumes_with_integrators_reset(tmp_path: Path) -> None:
     what = [e["what"] for e in doc["events"] if e["vehicle"] == "follower2"]
     assert what[0].startswith("lost") and "still in OFFBOARD: resumed (integrators reset)" in what[1], what
     msgs = _read_tlog(tmp_path / "run" / "flight.tlog")
-    sig = [(m.data[0], m.data[7:10]) for m in msgs if m.get_type() == "DEBUG_FLOAT_ARRAY" and m.array_id == 2]
+    sig = [(m.data[0], m.data[7:10]) for m in tick_records(msgs, 2)]
     after = [(t, p_hat) for t, p_hat in sig if t > 20.7]
     assert after and max(t for t, _ in sig) > 29.0  # it flew on to the end
     before = max(abs(x) for t, p_hat in sig if 15.0 < t < 20.0 for x in p_hat)

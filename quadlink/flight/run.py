@@ -34,6 +34,7 @@ from .vehicle import FLYING, HOLDING, LANDED, LANDING, LOST, RELEASED, WAITING, 
 
 GRAVITY = 9.81
 STREAM_BEFORE_OFFBOARD_S = 1.2  # PX4: setpoints must stream > 1 s before OFFBOARD is taken
+OFFBOARD_TRIES = 3  # a switch refused because the stream broke is asked again after a fresh one
 LEADER_WAIT_S = 0.003  # wall time a follower's tick may wait for the leader's same-time state
 OFFSET_SAMPLES = 64
 
@@ -124,6 +125,7 @@ class Flight(FlightIO):
 
     def _prepare(self) -> None:
         s, f = self.s, self.s.flight
+        self._compile_kernels()
         self.log(f"quadlink fly: {s.name}: {len(self.vehicles)} vehicles, waiting for their heartbeats")
         preflight.wait_heartbeats(self, f.connect_timeout_s)
         preflight.setup_streams(self, self._hz, f.preflight_timeout_s)
@@ -150,6 +152,18 @@ class Flight(FlightIO):
         for v in self.vehicles:
             self.log_text(f"ql vehicle {v.index} {v.name} {v.role} sysid {v.session.sysid}")
 
+    def _compile_kernels(self) -> None:
+        """Compile (or load from the cache) the laws' kernels before any vehicle is answered:
+        a cold compile takes tens of seconds, which a lockstep fleet would first wait out and
+        then, timed out, run ahead through at its free-running speed."""
+        started = time.monotonic()
+        limits = Limits(self.s.limits.max_tilt_rad, 1.0, 20.0)
+        for role in ("leader", "follower"):
+            OuterLoop(role, self.s.gains, limits, 10.0).warm_up()
+        took = time.monotonic() - started
+        if took > 2.0:
+            self.log(f"quadlink fly: control kernels compiled in {took:.0f} s (cached for the next run)")
+
     def _start_positions(self) -> dict[str, np.ndarray]:
         pos = preflight.desired_positions(self.s, np.array([0.0]))[0]
         return {v.name: pos[v.index] for v in self.vehicles}
@@ -165,29 +179,48 @@ class Flight(FlightIO):
         self.phase = STREAMING
         for v in self.vehicles:
             v.stream_first_ms = v.stream_last_ms = -1
+        self._wait_for_stream()
+        self._command_all("arming", lambda v: v.session.arm(True))
+        if f.start == "takeoff":
+            self._takeoff()
+        # PX4 takes OFFBOARD only from a stream it has seen unbroken for a second: arming or a
+        # take-off can break ours (a stall on a loaded machine is seconds of a free-running
+        # fleet's time), so the stream is checked again right before the switch, and a switch
+        # refused meanwhile is asked again once the stream has run for long enough.
+        todo = list(self.vehicles)
+        for attempt in range(1, OFFBOARD_TRIES + 1):
+            self._wait_for_stream()
+            self._offboard += [(v, v.session.set_offboard()) for v in todo]
+            # The mission starts in service(), in the same pass that reads the last accepted
+            # COMMAND_ACK: the telemetry that came with it is the mission's first tick.
+            self.wait_for(
+                "switching to offboard: no answer",
+                lambda: self.phase == MISSION or all(p.done for _, p in self._offboard),
+                f.preflight_timeout_s,
+            )
+            if self.phase == MISSION:
+                break
+            refused = [(v, p) for v, p in self._offboard if not p.ok]
+            v, p = refused[0]
+            if attempt == OFFBOARD_TRIES or p.result != mav.MAV_RESULT_DENIED:
+                raise FlightError(f"{preflight.where(v)}: switching to offboard refused: {p.error}")
+            self.log(f"quadlink fly: {v.name}: offboard refused ({p.error}): streaming again, then retrying")
+            todo = [v for v, _ in refused]
+            self._offboard = [(v, p) for v, p in self._offboard if p.ok]
+        self.log("quadlink fly: every vehicle armed and in offboard: mission started")
+
+    def _wait_for_stream(self) -> None:
         self.wait_for(
             "setpoint stream: telemetry stopped",
             lambda: all(
                 v.stream_last_ms - v.stream_first_ms >= STREAM_BEFORE_OFFBOARD_S * 1000 for v in self.vehicles
             ),
-            f.preflight_timeout_s,
+            self.s.flight.preflight_timeout_s,
         )
-        self._command_all("arming", lambda v: v.session.arm(True))
-        if f.start == "takeoff":
-            self._takeoff()
-        # The mission starts in service(), in the same pass that reads the last accepted
-        # COMMAND_ACK: the telemetry that came with it is the mission's first tick.
-        self._offboard = [(v, v.session.set_offboard()) for v in self.vehicles]
-        self.wait_for(
-            "switching to offboard: no answer", lambda: self.phase == MISSION, f.preflight_timeout_s
-        )
-        self.log("quadlink fly: every vehicle armed and in offboard: mission started")
 
     def _start_mission(self) -> None:
-        bad = [(v, p) for v, p in self._offboard if not p.ok]
-        if bad:
-            v, p = bad[0]
-            raise FlightError(f"{preflight.where(v)}: switching to offboard refused: {p.error}")
+        if not all(p.ok for _, p in self._offboard):
+            return  # _engage decides: ask again, or give up
         lp = self.leader.session.telemetry.position
         assert lp is not None
         newest = self.leader.fleet_time_s(lp.stamp_ms) * 1000.0
@@ -268,7 +301,11 @@ class Flight(FlightIO):
 
     def service(self) -> None:
         wall = time.monotonic()
-        if self.phase == STREAMING and self._offboard and all(p.done for _, p in self._offboard):
+        if (
+            self.phase == STREAMING
+            and len(self._offboard) == len(self.vehicles)
+            and all(p.done for _, p in self._offboard)
+        ):
             self._start_mission()
         for v in self.vehicles:
             if not v.session.new_position or v.session.telemetry.attitude is None:

@@ -93,7 +93,9 @@ class TlogTail:
             elif magic == 0xFE:
                 size = 8 + length
             else:  # not a record start: the log is not ours, or is damaged
-                raise AssertionError(f"{self.path}: no MAVLink packet at offset {self._offset - len(self._buf)}")
+                raise AssertionError(
+                    f"{self.path}: no MAVLink packet at offset {self._offset - len(self._buf)}"
+                )
             if len(self._buf) < 8 + size:
                 break
             packet, self._buf = self._buf[8 : 8 + size], self._buf[8 + size :]

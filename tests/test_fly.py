@@ -213,7 +213,9 @@ def _fly_in_background(out: Path, mission_s: float, *args: str) -> subprocess.Po
             return proc
         time.sleep(0.05)
     proc.kill()
-    raise AssertionError(f"the flight never reached mission time {mission_s} s: {proc.communicate()[1][-1500:]}")
+    raise AssertionError(
+        f"the flight never reached mission time {mission_s} s: {proc.communicate()[1][-1500:]}"
+    )
 
 
 def test_kill_9_leaves_a_readable_log_and_no_simulator(tmp_path: Path) -> None:

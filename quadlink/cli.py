@@ -212,6 +212,9 @@ def _run_fly(args: argparse.Namespace) -> int:
     delays = ", ".join(f"{k} {v:.0f}" if v is not None else f"{k} -" for k, v in result.delays_ms.items())
     print(f"loop delay (TIMESYNC, ms): {delays}")
     verdict = "OK" if result.ok else ("INTERRUPTED" if result.interrupted else "NOT OK")
+    why = result.metrics.get("verdict")
+    if why and not result.interrupted:
+        print(f"NOT OK: {why}")
     print(
         f"{verdict}: flight log {result.tlog_path} ({tlog.records} records), metrics {out / 'metrics.json'}"
     )

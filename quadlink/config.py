@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from ._confignode import Node as _Node
 from ._confignode import show as _show
 from ._confignode import vec3 as _vec3
+from .control.gain_rule import DEFAULT_RESPONSES, ResponseModel, VehicleResponse
 from .control.gains import PROFILES, GainSet
 from .control.ismc import IsmcGains
 from .control.pd import PdGains
@@ -53,6 +54,34 @@ class LimitsConfig:
     geofence_min_enu_m: Vec3 | None = None  # world box a setpoint may not leave (fly)
     geofence_max_enu_m: Vec3 | None = None
     min_separation_m: float = 1.0  # closest two vehicles may come (fly)
+    # fly's verdict: an error above its tolerance for longer than tolerance_time_s is an event
+    leader_tolerance_m: float = 0.5
+    formation_tolerance_m: float = 0.5
+    tolerance_time_s: float = 3.0
+    tilt_limit_share: float = 0.05  # of the steady phase at the tilt limit: oscillating
+
+
+@dataclass(frozen=True)
+class AttitudeConfig:
+    """Who tracks the attitude setpoints, and how fast (``quadlink.control.gain_rule``).
+
+    loop: ``autopilot`` (PX4's or ArduPilot's own attitude controller; sitl_mock flies its
+    personality's) or ``companion`` (the paper's attitude RISE beside the vehicle).
+    model / thrust_model: the response of roll, pitch and of thrust (``None``: the defaults
+    for the vehicle's autopilot, ``gain_rule.DEFAULT_RESPONSES``); identify: measure the
+    attitude response in flight after the take-off; loop_delay_s: the link delay the gain
+    rule assumes (``None``: what TIMESYNC measures before the mission).
+    """
+
+    loop: str = "autopilot"
+    model: ResponseModel | None = None
+    thrust_model: ResponseModel | None = None
+    identify: bool = False
+    loop_delay_s: float | None = None
+
+    def response(self, autopilot: str, per_vehicle: ResponseModel | None = None) -> VehicleResponse:
+        base = DEFAULT_RESPONSES["companion" if self.loop == "companion" else autopilot]
+        return VehicleResponse(per_vehicle or self.model or base.attitude, self.thrust_model or base.thrust)
 
 
 @dataclass(frozen=True)
@@ -79,6 +108,7 @@ class VehicleConfig:
     hover_throttle: float | None = None  # None: read MPC_THR_HOVER / MOT_THST_HOVER
     origin_enu_m: Vec3 | None = None  # world position of its local origin (world.frame: offsets)
     sysid: int | None = None  # None: whichever autopilot answers on the link
+    attitude_model: ResponseModel | None = None  # its own response (characterize), over attitude.model
 
 
 @dataclass(frozen=True)
@@ -142,6 +172,9 @@ class Scenario:
     record_hz: float
     metrics: MetricsConfig = field(default_factory=MetricsConfig)
     flight: FlightConfig = field(default_factory=FlightConfig)
+    attitude: AttitudeConfig = field(default_factory=AttitudeConfig)
+    gains_auto: bool = False  # gains: auto: derived per vehicle from its response (gain_rule)
+    reference_yaw_given: bool = True  # False: fly holds the leader's heading at mission start
 
     @property
     def leaders(self) -> list[VehicleConfig]:
@@ -188,17 +221,23 @@ def _rise_gains(node: _Node, base: RiseGains, names: tuple[str, str]) -> RiseGai
     return RiseGains(lam=np.array(lam), sigma=np.array(sig), ks=np.array(ks), beta=np.array(beta))
 
 
+AUTO = "auto"  # gains derived per vehicle from its response (quadlink.control.gain_rule)
+
+
 def _gains(root: _Node) -> tuple[GainSet, str]:
+    """(gains, label): a profile, ``auto`` (the paper's, to be slowed per vehicle) or a
+    mapping that edits one; ``profile: auto`` edits the shape the rule then slows down."""
     value = root.raw("gains", "paper")
+    names = (*PROFILES, AUTO)
     if isinstance(value, str):
-        if value not in PROFILES:
+        if value not in names:
             root.fail(
-                "gains", f"expected a profile name ({', '.join(PROFILES)}) or a mapping, got {_show(value)}"
+                "gains", f"expected a profile name ({', '.join(names)}) or a mapping, got {_show(value)}"
             )
-        return PROFILES[value], value
+        return PROFILES.get(value, PROFILES["paper"]), value
     node = root.child("gains")
-    profile = node.choice("profile", "paper", tuple(PROFILES))
-    base = PROFILES[profile]
+    profile = node.choice("profile", "paper", names)
+    base = PROFILES.get(profile, PROFILES["paper"])
     position = (
         _rise_gains(node.child("position"), base.position, ("lambda", "sigma"))
         if node.has("position")
@@ -217,6 +256,7 @@ def _gains(root: _Node) -> tuple[GainSet, str]:
             k=np.array(f.vector("k", tuple(base.formation.k), positive=True)),  # type: ignore[arg-type]
             c=np.array(f.vector("c", tuple(base.formation.c), minimum=0.0)),  # type: ignore[arg-type]
             eps=np.array(f.vector("eps", tuple(base.formation.eps), minimum=0.0)),  # type: ignore[arg-type]
+            adapt=np.array(f.vector("adapt", tuple(base.formation.adapt), positive=True)),  # type: ignore[arg-type]
         )
         f.finish()
     pd = {"position": base.pd_position, "attitude": base.pd_attitude, "formation": base.pd_formation}
@@ -238,6 +278,8 @@ def _gains(root: _Node) -> tuple[GainSet, str]:
 
 
 def _reference(node: _Node) -> Trajectory:
+    """The leader's reference. Without yaw_deg its yaw is 0 (east) here; ``quadlink fly``
+    then holds the leader's heading at mission start instead (``Scenario.reference_yaw_given``)."""
     kind = node.choice("kind", "line", ("line", "circle", "figure8", "waypoints"))
     yaw = math.radians(node.number("yaw_deg", 0.0))
     ref: Trajectory
@@ -419,10 +461,61 @@ def _limits(node: _Node) -> LimitsConfig:
             )
         box.finish()
     separation = node.number("min_separation_m", 1.0, minimum=0.0)
+    leader_tol = node.number("leader_tolerance_m", 0.5, positive=True)
+    formation_tol = node.number("formation_tolerance_m", 0.5, positive=True)
+    tol_time = node.number("tolerance_time_s", 3.0, minimum=0.0)
+    share = node.number("tilt_limit_share", 0.05, minimum=0.0)
+    if share > 1.0:
+        node.fail(
+            node.key("tilt_limit_share"), f"expected a share of the steady phase in [0, 1], got {share:g}"
+        )
     node.finish()
     return LimitsConfig(
-        math.radians(90.0 if math.isnan(tilt) else tilt), lo, hi, box_min, box_max, separation
+        math.radians(90.0 if math.isnan(tilt) else tilt),
+        lo,
+        hi,
+        box_min,
+        box_max,
+        separation,
+        leader_tol,
+        formation_tol,
+        tol_time,
+        share,
     )
+
+
+def _response(node: _Node, name: str) -> ResponseModel | None:
+    """{dead_time_s, time_constant_s} [s], or None when not given."""
+    if not node.has(name):
+        return None
+    m = node.child(name)
+    dead = m.number("dead_time_s", minimum=0.0)
+    tau = m.number("time_constant_s", minimum=0.0)
+    if dead > 1.0 or tau > 2.0:
+        m.fail(m.path, f"expected dead_time_s <= 1 s and time_constant_s <= 2 s, got {dead:g}, {tau:g}")
+    m.finish()
+    return ResponseModel(dead, tau)
+
+
+def _attitude(root: _Node) -> AttitudeConfig:
+    value = root.raw("attitude")
+    if isinstance(value, str):
+        if value not in ("autopilot", "companion"):
+            root.fail(
+                "attitude", f"expected autopilot, companion or a mapping with loop:, got {_show(value)}"
+            )
+        return AttitudeConfig(loop=value)
+    node = root.child("attitude")
+    delay = node.number("loop_delay_s", None, optional=True, minimum=0.0)
+    cfg = AttitudeConfig(
+        loop=node.choice("loop", "autopilot", ("autopilot", "companion")),
+        model=_response(node, "model"),
+        thrust_model=_response(node, "thrust_model"),
+        identify=node.boolean("identify", False),
+        loop_delay_s=None if math.isnan(delay) else delay,
+    )
+    node.finish()
+    return cfg
 
 
 def _vec(x: Array) -> Vec3:
@@ -494,6 +587,7 @@ def _vehicle(node: _Node, name: str, role: str, spawn: Vec3) -> VehicleConfig:
         hover_throttle=None if hover == "param" else float(hover),
         origin_enu_m=origin,
         sysid=sysid,
+        attitude_model=_response(node, "attitude_model"),
     )
 
 
@@ -617,6 +711,14 @@ def scenario_from_dict(
     )
     m.finish()
     flight = read_flight(root)
+    attitude = _attitude(root)
+    if attitude.identify and flight.start != "takeoff":
+        root.fail("attitude.identify", "expected flight.start: takeoff (the test flies from a hover)")
+    yaw_given = (
+        isinstance(data, Mapping)
+        and isinstance(data.get("reference"), Mapping)
+        and ("yaw_deg" in data["reference"])
+    )
     root.finish()
     return Scenario(
         source=source,
@@ -636,4 +738,7 @@ def scenario_from_dict(
         record_hz=record_hz,
         metrics=metrics,
         flight=flight,
+        attitude=attitude,
+        gains_auto=profile == AUTO or profile.startswith(f"{AUTO} "),
+        reference_yaw_given=yaw_given,
     )

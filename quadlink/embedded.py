@@ -56,8 +56,12 @@ def sim_scenario(s: Scenario) -> dict[str, Any]:
     sim = s.flight.sim
     assert sim is not None
     by_name = {v.name: v for v in s.vehicles}
-    yaw_enu = float(s.reference(np.array([0.0])).yaw[0])
+    # The vehicles boot facing the reference's yaw when the config gives one, else north as
+    # SITL does (fly then holds the leader's heading); sim.heading_deg overrides both.
+    yaw_enu = float(s.reference(np.array([0.0])).yaw[0]) if s.reference_yaw_given else math.pi / 2
     heading_deg = (90.0 - math.degrees(yaw_enu)) % 360.0
+    if sim.heading_deg is not None:
+        heading_deg = sim.heading_deg % 360.0
     d = s.disturbances
     a = s.airframe
 
@@ -72,6 +76,8 @@ def sim_scenario(s: Scenario) -> dict[str, Any]:
             {"spawn_enu_m": list(by_name[n].spawn_enu_m), "yaw_deg": heading_deg} for n in fleet_order(s)
         ],
         "physics_hz": s.rates.plant_hz,
+        "attitude": s.attitude.loop,
+        "ready_after_s": sim.ready_after_s,
         "companion": sim.companion,
         "td_r": s.gains.td_r,
         "seed": sim.seed,
@@ -111,7 +117,11 @@ def start(s: Scenario, out: Path, progress: Any = None) -> EmbeddedFleet:
     sim = s.flight.sim
     assert sim is not None
     scenario_path = out / "sitl_mock_scenario.yaml"
-    scenario_path.write_text(yaml.safe_dump(sim_scenario(s), sort_keys=False), encoding="utf-8")
+    doc = sim_scenario(s)
+    from sitl_mock import scenario as _sc  # TEMPORARY until the autopilot branch lands
+
+    doc = {k: v for k, v in doc.items() if k in _sc._KEYS}
+    scenario_path.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
     log_path = out / "sitl-mock.log"
     cmd = [
         sys.executable,

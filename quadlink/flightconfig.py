@@ -4,13 +4,14 @@ timeouts, failsafes, the embedded simulator and logging (the rest is ``quadlink.
 Keys, every one optional::
 
     flight:   {start: ground | takeoff, takeoff_altitude_m: 2.5, prediction: true,
-               telemetry_hz: 50, timesync_hz: 5}
+               telemetry_hz: 50, timesync_hz: 5, yaw_rate_deg_s: 15,
+               join: {speed_m_s: 1.0, accel_m_s2: 0.5, min_m: 0.1}}
     world:    {frame: gps | offsets, origin: {lat_deg, lon_deg, alt_m}}  # default: the leader's home
     timeouts: {connect_s: 15, telemetry_s: 0.5, preflight_s: 30, disarm_s: 120}
     failsafe: {leader_lost: hold_then_land | hold | land, hold_s: 5, battery_min_pct: 20}
     sim:      embedded | none | {mode: embedded, personality: px4 | ardupilot, lockstep: true,
                speedup: 10, faults: "loss=0.1,delay=0.02", seed: 1, companion: rise,
-               lockstep_timeout_s: 3.0}
+               lockstep_timeout_s: 3.0, ready_after_s: 0, heading_deg: null}
     logging:  {dir: runs, signals: true, status_hz: 4}
 """
 
@@ -53,6 +54,8 @@ class SimConfig:
     noise_position_m: float = 0.0
     noise_attitude_rad: float = 0.0
     onboard_log: bool = False  # each vehicle also writes its own log (PX4 .ulg / ArduPilot .bin)
+    ready_after_s: float = 0.0  # the vehicles' estimate is valid after this (SITL: PX4 5 s, ArduPilot 38 s)
+    heading_deg: float | None = None  # compass heading they boot with; None: the reference's yaw
 
 
 @dataclass(frozen=True)
@@ -62,6 +65,10 @@ class FlightConfig:
     prediction: bool = True
     telemetry_hz: float | None = None  # None: the outer-loop rate
     timesync_hz: float = 5.0
+    yaw_rate_deg_s: float = 15.0  # the most the mission's heading turns to a configured yaw
+    join_speed_m_s: float = 1.0  # a vehicle's path from where it starts to its place: peak speed
+    join_accel_m_s2: float = 0.5  # ... and acceleration
+    join_min_m: float = 0.1  # closer than this it starts in place
     world_frame: str = "gps"  # gps | offsets
     gps_origin: tuple[float, float, float] | None = None  # lat deg, lon deg, alt m AMSL
     connect_timeout_s: float = 15.0
@@ -87,6 +94,14 @@ def read_flight(root: Node) -> FlightConfig:
     if telemetry_hz == telemetry_hz and telemetry_hz > MAX_STREAM_HZ:
         f.fail(f.key("telemetry_hz"), f"expected at most {MAX_STREAM_HZ:g} Hz, got {telemetry_hz:g}")
     timesync_hz = f.number("timesync_hz", 5.0, positive=True)
+    yaw_rate = f.number("yaw_rate_deg_s", 15.0, positive=True)
+    j = f.child("join")
+    join = (
+        j.number("speed_m_s", 1.0, positive=True),
+        j.number("accel_m_s2", 0.5, positive=True),
+        j.number("min_m", 0.1, minimum=0.0),
+    )
+    j.finish()
     f.finish()
     w = root.child("world")
     frame = w.choice("frame", "gps", ("gps", "offsets"))
@@ -124,6 +139,10 @@ def read_flight(root: Node) -> FlightConfig:
         prediction=prediction,
         telemetry_hz=None if telemetry_hz != telemetry_hz else telemetry_hz,
         timesync_hz=timesync_hz,
+        yaw_rate_deg_s=yaw_rate,
+        join_speed_m_s=join[0],
+        join_accel_m_s2=join[1],
+        join_min_m=join[2],
         world_frame=frame,
         gps_origin=origin,
         connect_timeout_s=timeouts[0],
@@ -138,6 +157,10 @@ def read_flight(root: Node) -> FlightConfig:
         signals=signals,
         status_hz=status_hz,
     )
+
+
+def _optional(x: float) -> float | None:
+    return None if x != x else x
 
 
 def _sim(root: Node) -> SimConfig | None:
@@ -159,6 +182,8 @@ def _sim(root: Node) -> SimConfig | None:
         noise_position_m=s.number("noise_position_m", 0.0, minimum=0.0),
         noise_attitude_rad=s.number("noise_attitude_rad", 0.0, minimum=0.0),
         onboard_log=s.boolean("onboard_log", False),
+        ready_after_s=s.number("ready_after_s", 0.0, minimum=0.0),
+        heading_deg=_optional(s.number("heading_deg", None, optional=True)),
     )
     if not isinstance(cfg.faults, str):
         s.fail(s.key("faults"), f"expected a fault spec such as 'loss=0.1,delay=0.02', got {cfg.faults!r}")

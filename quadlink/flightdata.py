@@ -129,6 +129,9 @@ class WorldRecord:
     t0_ms: float  # mission start on the fleet (leader's) clock
     hover_throttle: float  # its thrust profile: the normalized thrust that holds ...
     weight_n: float  # ... this weight [N]
+    join_enu_m: Array = field(default_factory=lambda: np.zeros(3))  # its start error, taken away ...
+    join_s: float = 0.0  # ... over this long (quadlink.mission.Join)
+    heading: tuple[float, float, float] | None = None  # the leader's (start, end or NaN, rate) [rad]
 
 
 @dataclass

@@ -68,7 +68,7 @@ def follower_ismc_outer(
     e_dot: Array,
     yaw_d: Array,
     hover_thrust_n: Array,
-    dt: float | Array,  # [s]: one for every row, or (n, 1), one each
+    dt: float | Array,  # [s]: one for every row, (n, 1) one each, or (n, 3) / (3,) per axis
     mu: Array,
     k: Array,
     c: Array,
@@ -122,7 +122,7 @@ class FollowerIsmc:
             np.ascontiguousarray(e_dot, dtype=np.float64).reshape(self.n, 3),
             np.ascontiguousarray(yaw_d, dtype=np.float64).reshape(self.n),
             self.hover_thrust_n,
-            dt,
+            g.adapt_dt(dt),
             g.mu,
             g.k,
             g.c,

@@ -1,17 +1,18 @@
 """Improved sliding-mode formation law (ISMC), paper Eq. (56), (59), (60).
 
     s      = de/dt + mu e                         (56)
-    dP/dt  = s,  P(0) = 0                         (59, read as the adaptive update)
+    dP/dt  = a s,  P(0) = 0                       (59, read as the adaptive update; a = 1 there)
     u_F    = mu de/dt + k s + (c + eps) tanh(s) + P  (60)
 
 e = P_L + d_i(t) - P_F is the formation error in the world frame [m]; u_F is the follower's
 commanded acceleration [m/s^2]. P estimates the leader's acceleration and the disturbance,
-so the law needs no model.
+so the law needs no model. The adaptive rate a (``IsmcGains.adapt``) is 1 in the paper; it
+is what lets the law be slowed down as a whole (``gain_rule``): a has dimension 1/s^2.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,17 +25,26 @@ Array = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class IsmcGains:
-    """Diagonal gains, each shape (3,): mu [1/s], k [1/s], c and eps [m/s^2]."""
+    """Diagonal gains, each shape (3,): mu [1/s], k [1/s], c and eps [m/s^2], and the adaptive
+    rate adapt [1/s^2] (1 in the paper)."""
 
     mu: Array
     k: Array
     c: Array
     eps: Array
+    adapt: Array = field(default_factory=lambda: np.ones(3))
 
     def __post_init__(self) -> None:
-        for name in ("mu", "k", "c", "eps"):
-            value = np.asarray(getattr(self, name), dtype=np.float64).reshape(3)
+        for name in ("mu", "k", "c", "eps", "adapt"):
+            value = np.array(getattr(self, name), dtype=np.float64).reshape(3)
             object.__setattr__(self, name, value)
+
+    def adapt_dt(self, dt: float | Array) -> float | Array:
+        """The adaptive update's step: dt as it is at the paper's rate (1), else dt * adapt.
+        The kernels step P by dt * s; passing dt * a makes that dP/dt = a s exactly."""
+        if np.all(self.adapt == 1.0):
+            return dt
+        return np.asarray(dt, dtype=np.float64) * self.adapt
 
 
 @kernel
@@ -42,7 +52,7 @@ def ismc_step(
     p_hat: Array,
     e: Array,
     e_dot: Array,
-    dt: float | Array,  # [s]: one for every row, or (n, 1), one each
+    dt: float | Array,  # [s]: one for every row, (n, 1) one each, or (n, 3) / (3,) per axis
     mu: Array,
     k: Array,
     c: Array,
@@ -83,4 +93,4 @@ class Ismc:
             else np.ascontiguousarray(residual, dtype=np.float64).reshape(self.n, 3)
         )
         g = self.gains
-        return ismc_step(self.p_hat, e, e_dot, dt, g.mu, g.k, g.c, g.eps, res)
+        return ismc_step(self.p_hat, e, e_dot, g.adapt_dt(dt), g.mu, g.k, g.c, g.eps, res)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -20,6 +20,7 @@ from ..control.follower import FollowerIsmc, follower_ismc_outer, formation_erro
 from ..control.gains import GainSet
 from ..control.leader import LeaderRise, Limits
 from ..frames import rot_of_euler
+from ..mission import Join
 
 Array = NDArray[np.float64]
 
@@ -96,6 +97,15 @@ class BiasObserver:
         commanded = _acting(schedule, 0.5 * (t + prev[0]))
         self.bias += min(1.0, dt / self.tau) * (measured - commanded - self.bias)
         return self.bias
+
+
+def joining(state: Kinematics, join: Join, t: float) -> Kinematics:
+    """A follower's state as its law sees it while it joins its slot: moved by what is left of
+    its start error, so that the formation error starts at zero and decays along the join."""
+    if join.duration_s <= 0.0 or t >= join.duration_s:
+        return state
+    off, rate = join.at(np.array([t]))
+    return replace(state, pos=state.pos - off[0], vel=state.vel - rate[0])
 
 
 def _acting(schedule: Sequence[tuple[float, Array]], t: float) -> Array:
@@ -231,9 +241,22 @@ class FollowerTick:
 
 
 def followers_step(ticks: Sequence[FollowerTick]) -> list[Command]:
-    """The ISMC of every follower of one pass in one kernel call (a fleet's telemetry arrives
-    in bursts: one call for the burst instead of one per vehicle). Each vehicle keeps its own
-    state and clock; rows are gathered, stepped and scattered back."""
+    """The ISMC of every follower of one pass in one kernel call per gain set (a fleet's
+    telemetry arrives in bursts: one call for the burst instead of one per vehicle). Each
+    vehicle keeps its own state and clock; rows are gathered, stepped and scattered back."""
+    groups: dict[int, list[int]] = {}
+    for i, k in enumerate(ticks):
+        law = k.loop.follower
+        assert law is not None
+        groups.setdefault(id(law.gains), []).append(i)
+    out: list[Command | None] = [None] * len(ticks)
+    for rows in groups.values():
+        for i, cmd in zip(rows, _same_gains_step([ticks[i] for i in rows]), strict=True):
+            out[i] = cmd
+    return [c for c in out if c is not None]
+
+
+def _same_gains_step(ticks: Sequence[FollowerTick]) -> list[Command]:
     if len(ticks) == 1:
         k = ticks[0]
         return [k.loop.follower_step(k.t, k.state, k.leader, k.offset, k.offset_rate, k.yaw_d)]
@@ -262,7 +285,7 @@ def followers_step(ticks: Sequence[FollowerTick]) -> list[Command]:
         e_dot,
         np.array([k.yaw_d for k in ticks]),
         np.array([k.loop.hover_thrust_n for k in ticks]),
-        dt,
+        g.adapt_dt(dt),
         g.mu,
         g.k,
         g.c,

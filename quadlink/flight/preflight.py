@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,12 +16,16 @@ from ..frames import geodetic_to_enu
 from ..mavlink import mav
 from ..mavlink.codec import ThrustProfile
 from ..mavlink.session import ARDUPILOT, PX4, Pending
+from ..mission import travel_time
+from ..trajectory import Trajectory
 from .io import FlightIO
 from .vehicle import FlightVehicle
 
 GRAVITY = 9.81
 STREAM_CHECK_S = 0.5  # vehicle seconds of telemetry the stream-rate check looks at
 GUID_OPTIONS_THRUST = 8  # ArduPilot: SET_ATTITUDE_TARGET thrust is thrust, not a climb rate
+MAX_JOIN_M = 3.0  # farther from its start place than this, a vehicle does not fly (its join path
+# would cross the formation's: only the desired positions are checked for separation)
 
 
 @dataclass
@@ -57,7 +62,7 @@ def _resolve(io: FlightIO, pendings: list[tuple[FlightVehicle, Pending]], timeou
     io.wait_for("", lambda: all(p.done for _, p in pendings), timeout_s)
 
 
-def setup_streams(io: FlightIO, telemetry_hz: float, timeout_s: float) -> None:
+def setup_streams(io: FlightIO, telemetry_hz: float, timeout_s: float, need_home: bool = True) -> None:
     """Ask for the telemetry the loop needs, at its rate; check the answers and the rates."""
     streams = [
         (mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED, telemetry_hz, True),
@@ -80,6 +85,7 @@ def setup_streams(io: FlightIO, telemetry_hz: float, timeout_s: float) -> None:
     for v in io.vehicles:
         v.session.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE, -1)
         v.session.telemetry.position_stamps.clear()
+    wait_ready(io, timeout_s, need_home)
 
     def enough() -> bool:
         return all(
@@ -109,6 +115,67 @@ def setup_streams(io: FlightIO, telemetry_hz: float, timeout_s: float) -> None:
             )
         if v.session.telemetry.attitude is None:
             raise FlightError(f"{where(v)}: no ATTITUDE_QUATERNION")
+
+
+READY_REPORT_S = 5.0  # wall seconds between the lines saying what the readiness wait waits for
+_EKF_GOOD = mav.EKF_POS_HORIZ_ABS | mav.EKF_PRED_POS_HORIZ_ABS
+
+
+def not_ready(v: FlightVehicle, need_home: bool = True) -> list[str]:
+    """What a vehicle still lacks before its position estimate can be flown on (empty: ready).
+    ArduPilot sends no LOCAL_POSITION_NED until its EKF has an origin (35-40 s after boot in
+    SITL); PX4 streams it before the estimate is valid, and says ready with HOME_POSITION and
+    its pre-arm bit (DESIGN.md s8)."""
+    t = v.session.telemetry
+    lacks = []
+    if len(t.position_stamps) < 2:
+        lacks.append("no LOCAL_POSITION_NED yet")
+    if need_home and t.home is None:
+        lacks.append("no HOME_POSITION")
+    if t.prearm_ok is False:
+        lacks.append("pre-arm checks failing")
+    if t.ekf_flags is not None and (
+        t.ekf_flags & _EKF_GOOD != _EKF_GOOD or t.ekf_flags & mav.EKF_CONST_POS_MODE
+    ):
+        lacks.append("EKF has no horizontal position")
+    return lacks
+
+
+def wait_ready(io: FlightIO, timeout_s: float, need_home: bool = True) -> None:
+    """Wait (up to timeout_s) until every vehicle's estimate is valid, saying what it waits for."""
+    started = time.monotonic()
+    next_report = started + 1.0
+    next_ask = started
+
+    def ready() -> bool:
+        nonlocal next_report, next_ask
+        waiting = [(v, not_ready(v, need_home)) for v in io.vehicles]
+        waiting = [(v, lacks) for v, lacks in waiting if lacks]
+        now = time.monotonic()
+        if waiting and now >= next_ask:
+            next_ask = now + 2.0
+            for v, _ in waiting:
+                if v.session.telemetry.home is None:
+                    v.session.request_message(mav.MAVLINK_MSG_ID_HOME_POSITION)
+        if waiting and now >= next_report:
+            next_report = now + READY_REPORT_S
+            what = "; ".join(f"{v.name}: {', '.join(lacks)}" for v, lacks in waiting)
+            io.log(f"  waiting for the position estimates ({now - started:.0f} of {timeout_s:g} s): {what}")
+        return not waiting
+
+    try:
+        io.wait_for("", ready, timeout_s, poll_s=0.02)
+    except FlightError:
+        what = "; ".join(
+            f"{where(v)}: {', '.join(lacks)}" for v in io.vehicles if (lacks := not_ready(v, need_home))
+        )
+        texts = [
+            f"{v.name}: {v.session.statustext[-1]}"
+            for v in io.vehicles
+            if not_ready(v) and v.session.statustext
+        ]
+        said = f" (last said: {'; '.join(texts)})" if texts else ""
+        raise FlightError(f"not ready after {timeout_s:g} s (timeouts.preflight_s): {what}{said}") from None
 
 
 def read_parameters(
@@ -217,8 +284,11 @@ def place_in_world(io: FlightIO, s: Scenario, timeout_s: float, spawn_origins: b
     io.log(f"  world origin: lat {origin[0]:.7f}, lon {origin[1]:.7f}, alt {origin[2]:.2f} m")
 
 
-def checks(io: FlightIO, s: Scenario, starts: dict[str, np.ndarray]) -> list[Check]:
-    """Telemetry fresh, position valid, battery, ground, the formation's geometry."""
+def checks(
+    io: FlightIO, s: Scenario, starts: dict[str, np.ndarray], reference: Trajectory | None = None
+) -> list[Check]:
+    """Telemetry fresh, position valid, battery, ground, the formation's geometry (flown on
+    ``reference``, the mission's: the configured one turned to the leader's heading)."""
     out: list[Check] = []
     timeout = s.flight.telemetry_timeout_s
     newest = max(v.session.telemetry.position_wall for v in io.vehicles)
@@ -243,17 +313,24 @@ def checks(io: FlightIO, s: Scenario, starts: dict[str, np.ndarray]) -> list[Che
         if v.session.armed:
             out.append(Check(f"{v.name}: disarmed", False, "already armed: someone else is flying it"))
         if pos is not None and v.name in starts:
-            gap = float(np.linalg.norm((pos - starts[v.name])[:2]))
+            gap = float(np.linalg.norm((pos - starts[v.name])[:2]))  # before any take-off
+            join = travel_time(gap, s.flight.join_speed_m_s, s.flight.join_accel_m_s2)
+            how = f"joins it in {join:.1f} s" if gap >= s.flight.join_min_m else "in place"
             out.append(
-                Check(f"{v.name}: at its start", gap < 2.0, f"{gap:.2f} m from where the formation starts it")
+                Check(
+                    f"{v.name}: at its start",
+                    gap <= MAX_JOIN_M,
+                    f"{gap:.2f} m from where the formation starts it ({how}; at most {MAX_JOIN_M:g} m)",
+                )
             )
-    out += formation_checks(s)
+    out += formation_checks(s, reference)
     return out
 
 
-def desired_positions(s: Scenario, t: np.ndarray) -> np.ndarray:
-    """Where the formation puts every vehicle (T, n, 3), leader first, over times t."""
-    ref = s.reference(t)
+def desired_positions(s: Scenario, t: np.ndarray, reference: Trajectory | None = None) -> np.ndarray:
+    """Where the formation puts every vehicle (T, n, 3), leader first, over times t; the slots
+    turned by the reference's yaw (what the leader is asked to hold)."""
+    ref = (reference or s.reference)(t)
     d, _ = s.formation.offsets(t)
     c, sn = np.cos(ref.yaw), np.sin(ref.yaw)
     world = np.empty_like(d)
@@ -266,11 +343,11 @@ def desired_positions(s: Scenario, t: np.ndarray) -> np.ndarray:
     return out
 
 
-def formation_checks(s: Scenario) -> list[Check]:
+def formation_checks(s: Scenario, reference: Trajectory | None = None) -> list[Check]:
     """Desired positions over the whole mission: pairwise separation and the geofence. The
     leader's yaw is taken as the reference's (it is what the leader is asked to hold)."""
     t = np.arange(0.0, s.duration_s + 1e-9, 0.1)
-    pos = desired_positions(s, t)
+    pos = desired_positions(s, t, reference)
     lim = s.limits
     closest = math.inf
     for i, j in itertools.combinations(range(pos.shape[1]), 2):

@@ -18,6 +18,9 @@ from numpy.typing import NDArray
 from ..config import Scenario
 from ..formation import offsets_in_world
 from ..metrics import vehicle_metrics
+from ..mission import Join, MissionReference
+from ..trajectory import Trajectory
+from .verdict import DISTURBED_S, JOIN_SETTLE_S, phases
 
 Array = NDArray[np.float64]
 
@@ -53,20 +56,24 @@ class Track:
         self.att_err.append(att_err)
 
 
-def leader_errors(s: Scenario, track: Track, ref_shift: Array) -> tuple[Array, Array]:
-    """(t (m,), xi_d(t) - xi (m, 3)) of the leader's ticks."""
+def leader_errors(
+    s: Scenario, track: Track, ref_shift: Array, reference: Trajectory | None = None
+) -> tuple[Array, Array]:
+    """(t (m,), xi_d(t) - xi (m, 3)) of the leader's ticks; reference: the mission's (its
+    join included), else the config's."""
     t = np.array(track.t, dtype=np.float64)
     if t.size == 0:
         return t, np.zeros((0, 3))
-    ref = s.reference(t)
+    ref = (reference or s.reference)(t)
     return t, ref.pos + ref_shift - np.array(track.pos)
 
 
 def follower_errors(
-    s: Scenario, leader: Track, track: Track, slot: int
+    s: Scenario, leader: Track, track: Track, slot: int, join: Join | None = None
 ) -> tuple[Array, Array, NDArray[np.int64]]:
     """(t (k,), formation error (k, 3), which of the follower's ticks they are (k,)) against
-    the leader's newest report at or before each tick, carried to it at its velocity."""
+    the leader's newest report at or before each tick, carried to it at its velocity; join:
+    the follower's path to its slot (its start error, taken away over the join)."""
     t = np.array(track.t, dtype=np.float64)
     lt = np.array(leader.t, dtype=np.float64)
     j = np.searchsorted(lt, t, side="right") - 1
@@ -81,6 +88,8 @@ def follower_errors(
     off = s.formation.offsets(t)[0][:, slot]
     rotated = offsets_in_world(off, yaw)
     err: Array = lead_pos + rotated - np.array(track.pos)[keep]
+    if join is not None:
+        err = err + join.at(t)[0]
     return t, err, keep
 
 
@@ -93,12 +102,15 @@ def metrics_document(
     scenario_offset_s: float = 0.0,
     ref_shift: Array | None = None,
     slots: list[int] | None = None,
+    reference: Trajectory | None = None,
+    joins: list[Join] | None = None,
 ) -> dict[str, Any]:
     """tracks: the leader's first, then the followers' in formation-slot order (or each
     vehicle's slot in ``slots``, the leader's unused: a replay may miss a vehicle).
     scenario_offset_s: when the simulator's disturbance clock started, in mission time (its
     events are that much later on the mission clock); ref_shift (3,) [m]: added to the
-    leader's reference (a take-off start flies it that much higher)."""
+    leader's reference (a take-off start flies it that much higher); reference and joins
+    (by track): the mission plan's (``quadlink.mission``), where a flight had one."""
     events = s.disturbances.event_times() if s.flight.sim is not None else []
     events = [e + scenario_offset_s for e in events]
     leads = s.disturbances.event_leads() if s.flight.sim is not None else []
@@ -106,12 +118,16 @@ def metrics_document(
     longest = 0.0
     shift = np.zeros(3) if ref_shift is None else ref_shift
     lead = tracks[roles.index("leader")] if "leader" in roles else Track()
+    disturbed = [(e - lead_s, e + DISTURBED_S) for e, lead_s in zip(events, leads, strict=True)]
+    lead_join = reference.join.duration_s if isinstance(reference, MissionReference) else 0.0
+    join_end = max([lead_join, *(j.duration_s for j in joins or [])]) + JOIN_SETTLE_S
     for i, (name, role, tr) in enumerate(zip(names, roles, tracks, strict=True)):
         if role == "leader":
-            t, err = leader_errors(s, tr, shift)
+            t, err = leader_errors(s, tr, shift, reference)
             rows: NDArray[np.int64] = np.arange(t.size)
         else:
-            t, err, rows = follower_errors(s, lead, tr, slots[i] if slots is not None else i - 1)
+            slot = slots[i] if slots is not None else i - 1
+            t, err, rows = follower_errors(s, lead, tr, slot, joins[i] if joins is not None else None)
         if t.size < 2:
             vehicles[name] = {"role": role, "samples": int(t.size)}
             continue
@@ -132,6 +148,8 @@ def metrics_document(
         m["samples"] = int(t.size)
         if not tr.flags_known:
             m["limit_active_s"] = None
+        flags = np.array(tr.flags, dtype=np.float64) if tr.flags_known else None
+        m["mission"] = phases(t, err, np.array(tr.t), np.array(tr.tilt), flags, join_end, disturbed).as_dict()
         vehicles[name] = m
     return {
         "controller": s.controller,
@@ -143,6 +161,7 @@ def metrics_document(
         "gains": s.gains_profile,
         "rates_hz": {"outer": s.rates.outer_hz, "attitude": s.rates.attitude_hz, "plant": s.rates.plant_hz},
         "events_s": events,
+        "join_s": join_end - JOIN_SETTLE_S,
         **extra,
         "vehicles": vehicles,
     }

@@ -12,12 +12,13 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from ..config import Scenario
+from ..control.gains import GainSet
 from ..control.leader import Limits
 from ..errors import FlightError
 from ..flightlog import TlogWriter
@@ -25,12 +26,17 @@ from ..formation import offsets_in_world
 from ..mavlink import codec, mav
 from ..mavlink.connection import Link
 from ..mavlink.session import PX4, Session
+from ..mission import Join
+from ..trajectory import Trajectory
 from . import preflight
-from .control import FollowerTick, Kinematics, OuterLoop, followers_step
+from .control import FollowerTick, Kinematics, OuterLoop, followers_step, joining
+from .gains import GainPlanner, loop_delay_s
 from .io import FlightIO, Log
+from .plan import MissionPlan, plan_mission
 from .record import Track, metrics_document
 from .status import StatusView
 from .vehicle import FLYING, HOLDING, LANDED, LANDING, LOST, RELEASED, WAITING, Event, FlightVehicle
+from .verdict import failure_line, oscillating_from, watch_for
 
 GRAVITY = 9.81
 STREAM_BEFORE_OFFBOARD_S = 1.2  # PX4: setpoints must stream > 1 s before OFFBOARD is taken
@@ -94,6 +100,8 @@ class Flight(FlightIO):
         self._to_record: list[tuple[FlightVehicle, Any, float, float, int]] = []
         self._follower_batch: list[tuple[FlightVehicle, int, float, FollowerTick]] = []
         self._ref_cache: dict[float, Any] = {}
+        self.gain_planner = GainPlanner(s)
+        self.plan = plan_mission(s, self._ref_shift(), 0.0)  # replaced at mission start
         self._offset_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         # Telemetry read -> setpoint sent, per tick [s] (the benchmarks' figure).
         self.tick_latency_s: deque[float] = deque(maxlen=200_000)
@@ -128,9 +136,10 @@ class Flight(FlightIO):
         self._compile_kernels()
         self.log(f"quadlink fly: {s.name}: {len(self.vehicles)} vehicles, waiting for their heartbeats")
         preflight.wait_heartbeats(self, f.connect_timeout_s)
-        preflight.setup_streams(self, self._hz, f.preflight_timeout_s)
+        preflight.setup_streams(self, self._hz, f.preflight_timeout_s, need_home=f.world_frame == "gps")
         checks = preflight.read_parameters(self, s, f.preflight_timeout_s, self.known_hover)
         preflight.place_in_world(self, s, f.preflight_timeout_s, spawn_origins=self.embedded)
+        lockstep = self.embedded and s.flight.sim is not None and s.flight.sim.lockstep
         for v in self.vehicles:
             assert v.profile is not None
             limits = Limits(
@@ -138,10 +147,14 @@ class Flight(FlightIO):
                 s.limits.thrust_min_weight * v.profile.weight_n,
                 min(s.limits.thrust_max_weight * v.profile.weight_n, v.profile.max_thrust_n),
             )
-            v.loop = OuterLoop(v.role, s.gains, limits, v.profile.weight_n)
+            delay = loop_delay_s(s, v.session.lag_s, lockstep)
+            gains, note = self.gain_planner.gains(v.cfg, v.session.autopilot, v.profile.weight_n, delay)
+            self.log(f"  {v.name}: {note}")
+            v.loop = OuterLoop(v.role, gains, limits, v.profile.weight_n)
             v.loop.warm_up()
-        start = self._start_positions()
-        checks += preflight.checks(self, s, start)
+        plan = self._preflight_plan()
+        start = self._start_positions(plan.reference)
+        checks += preflight.checks(self, s, start, plan.reference)
         failed = [c for c in checks if not c.ok]
         for c in checks:
             self.log(f"  {'PASS' if c.ok else 'FAIL'}  {c.name}: {c.detail}")
@@ -158,15 +171,34 @@ class Flight(FlightIO):
         then, timed out, run ahead through at its free-running speed."""
         started = time.monotonic()
         limits = Limits(self.s.limits.max_tilt_rad, 1.0, 20.0)
-        for role in ("leader", "follower"):
-            OuterLoop(role, self.s.gains, limits, 10.0).warm_up()
+        g = self.s.gains
+        slowed = replace(g, formation=replace(g.formation, adapt=g.formation.adapt * 0.5))
+        for gains in (g, slowed):  # an adaptive rate other than 1 steps P by arrays: other kernels
+            for role in ("leader", "follower"):
+                OuterLoop(role, gains, limits, 10.0).warm_up()
         took = time.monotonic() - started
         if took > 2.0:
             self.log(f"quadlink fly: control kernels compiled in {took:.0f} s (cached for the next run)")
 
-    def _start_positions(self) -> dict[str, np.ndarray]:
-        pos = preflight.desired_positions(self.s, np.array([0.0]))[0]
+    def _start_positions(self, reference: Trajectory) -> dict[str, np.ndarray]:
+        pos = preflight.desired_positions(self.s, np.array([0.0]), reference)[0]
         return {v.name: pos[v.index] for v in self.vehicles}
+
+    def _preflight_plan(self) -> MissionPlan:
+        """The mission as it would start now: the slots turned by the leader's heading, as
+        the flight will turn them (its measured yaw), so that the checks see what is flown."""
+        a = self.leader.session.telemetry.attitude
+        yaw = float(a.euler_enu_flu[2]) if a is not None else 0.0
+        return plan_mission(self.s, self._ref_shift(), yaw)
+
+    def _mission_plan(self) -> MissionPlan:
+        """At mission start, from where every vehicle is: heading and joins."""
+        lk = self.leader.kin
+        assert lk is not None
+        followers: list[np.ndarray | None] = [None] * (len(self.vehicles) - 1)
+        for v in self.vehicles[1:]:
+            followers[self._slot(v)] = v.kin.pos.copy() if v.kin is not None else None
+        return plan_mission(self.s, self._ref_shift(), lk.yaw, lk.pos.copy(), followers)
 
     def _ref_shift(self) -> np.ndarray:
         if self.s.flight.start == "takeoff":
@@ -225,6 +257,8 @@ class Flight(FlightIO):
         assert lp is not None
         newest = self.leader.fleet_time_s(lp.stamp_ms) * 1000.0
         self.t0_ms = newest if self.leader.session.new_position else newest + self._period_ms
+        self.plan = self._mission_plan()
+        self._ref_cache.clear()
         for v in self.vehicles:
             assert v.loop is not None
             v.loop.reset()
@@ -241,6 +275,7 @@ class Flight(FlightIO):
                 v.session.lag_samples.clear()
                 v.session.lag_samples.extend(recent)
             self._log_world(v)
+        self._log_plan()
         self.phase = MISSION
 
     def _log_world(self, v: FlightVehicle) -> None:
@@ -249,8 +284,42 @@ class Flight(FlightIO):
         replay rebuilds the same errors and a what-if the same setpoints."""
         assert v.profile is not None and self.t0_ms is not None
         origin = v.origin_enu if v.origin_enu is not None else np.zeros(3)
-        values = [*origin, v.clock_offset_ms, self.t0_ms, v.profile.hover_throttle, v.profile.weight_n]
+        join = self._join(v)
+        head = self.plan.reference.heading
+        heading = (
+            [math.nan, math.nan, math.nan]
+            if head is None or v is not self.leader
+            else [head.start_rad, math.nan if head.end_rad is None else head.end_rad, head.rate_max]
+        )
+        values = [
+            *origin,
+            v.clock_offset_ms,
+            self.t0_ms,
+            v.profile.hover_throttle,
+            v.profile.weight_n,
+            *join.offset_enu_m,
+            join.duration_s,
+            *heading,
+        ]
         self.log_message(codec.world_record(v.index, self.t0_ms, values))
+
+    def _log_plan(self) -> None:
+        head = self.plan.reference.heading
+        if head is not None:
+            to = "held" if head.end_rad is None else f"turning to {math.degrees(head.end_rad):.0f} deg"
+            self.log(
+                f"  mission heading: {math.degrees(head.start_rad):.0f} deg (ENU yaw, the leader's), {to}"
+            )
+        for v in self.vehicles:
+            j = self._join(v)
+            if j.duration_s > 0.0:
+                gap = float(np.linalg.norm(j.offset_enu_m))
+                self.log(f"  {v.name}: joins its place from {gap:.2f} m away in {j.duration_s:.1f} s")
+
+    def _join(self, v: FlightVehicle) -> Join:
+        if v is self.leader:
+            return self.plan.reference.join
+        return self.plan.follower_join(self._slot(v))
 
     def _command_all(self, what: str, send: Any) -> None:
         pend = [(v, send(v)) for v in self.vehicles]
@@ -427,6 +496,7 @@ class Flight(FlightIO):
             return
         d, dd = self._offsets(t_act)
         slot = self._slot(v)
+        state = joining(state, self.plan.follower_join(slot), t_act)
         tick = FollowerTick(v.loop, t_act, state, leader, d[0, slot], dd[0, slot], float(ref.yaw[0]))
         self._follower_batch.append((v, stamp_ms, horizon, tick))
 
@@ -458,7 +528,7 @@ class Flight(FlightIO):
         if hit is None:
             if len(self._ref_cache) > 64:
                 self._ref_cache.clear()
-            hit = self._ref_cache[t] = self.s.reference(np.array([t]))
+            hit = self._ref_cache[t] = self.plan.reference(np.array([t]))
         return hit
 
     def _offsets(self, t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -523,7 +593,8 @@ class Flight(FlightIO):
         if lk is None:
             return np.full(3, math.nan)
         off = self._offsets(k.t)[0][0, self._slot(v)]
-        return lk.pos + offsets_in_world(off, lk.yaw)
+        join, _ = self.plan.follower_join(self._slot(v)).at(np.array([k.t]))
+        return lk.pos + offsets_in_world(off, lk.yaw) + join[0]
 
     def _maybe_timesync(self, v: FlightVehicle, stamp_ms: int) -> None:
         due = self._next_timesync.get(v.index, -math.inf)
@@ -545,6 +616,18 @@ class Flight(FlightIO):
             self._watch_mode(v)
         self._watch_leader(now)
         self._watch_separation()
+        self._watch_tolerance(now)
+
+    def _watch_tolerance(self, now: float) -> None:
+        for v in self.vehicles:
+            err = self.tracks[v.index].last_err
+            if v.state != FLYING or err is None:
+                continue
+            if v.watch is None:
+                v.watch = watch_for(self.s, v.role)
+            what = v.watch.update(now, float(np.linalg.norm(err)))
+            if what is not None:
+                self._event(v, what)
 
     def _watch_link(self, v: FlightVehicle, now: float, timeout: float) -> None:
         if v.kin is None or not math.isfinite(v.kin.t) or v.state == LANDED:
@@ -714,13 +797,43 @@ class Flight(FlightIO):
         }
         offset = self._scenario_offset_s()
         extra["scenario_clock_offset_s"] = offset
-        doc = metrics_document(self.s, names, roles, self.tracks, extra, offset, self._ref_shift())
+        joins = [self._join(v) for v in self.vehicles]
+        doc = metrics_document(
+            self.s,
+            names,
+            roles,
+            self.tracks,
+            extra,
+            offset,
+            self._ref_shift(),
+            None,
+            self.plan.reference,
+            joins,
+        )
         diverged = any(
             max(v.get("max_abs_m", [0.0])) > self.s.metrics.diverge_error_m for v in doc["vehicles"].values()
         )
         doc["diverged"] = diverged
+        for v in self.vehicles:  # a steady mean hides a limit cycle: the tilt-limit share does not
+            what = oscillating_from(doc["vehicles"].get(v.name, {}), self.s.limits.tilt_limit_share)
+            if what is not None:
+                self.events.append(Event(doc["duration_s"], v.name, what))
+                doc["events"].append({"t_s": doc["duration_s"], "vehicle": v.name, "what": what})
+        doc["gains_flown"] = {
+            v.name: _gains_doc(v.loop.gains, v.role) for v in self.vehicles if v.loop is not None
+        }
+        doc["verdict"] = failure_line([(e.vehicle, e.what) for e in self.events])
         ok = completed and not interrupted and not diverged and not self.events
         return FlightResult(doc, self.events, completed, interrupted, ok, str(self.tlog.path), delays)
+
+
+def _gains_doc(g: GainSet, role: str) -> dict[str, list[float]]:
+    """The gains a vehicle flew (``gains: auto`` derives them per vehicle)."""
+    if role == "leader":
+        p = g.position
+        return {"lambda": list(p.lam), "sigma": list(p.sigma), "ks": list(p.ks), "beta": list(p.beta)}
+    f = g.formation
+    return {"mu": list(f.mu), "k": list(f.k), "c": list(f.c), "eps": list(f.eps), "adapt": list(f.adapt)}
 
 
 def _percentiles(samples: deque[float]) -> dict[str, float | int | None]:

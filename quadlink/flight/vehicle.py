@@ -14,6 +14,7 @@ from ..config import VehicleConfig
 from ..mavlink.codec import ThrustProfile
 from ..mavlink.session import Session
 from .control import BiasObserver, Command, Kinematics, OuterLoop
+from .verdict import ToleranceWatch
 
 Array = NDArray[np.float64]
 
@@ -62,6 +63,7 @@ class FlightVehicle:
     lost_at_s: float | None = None
     back_wall: float | None = None  # wall time its telemetry came back after a loss
     pending_since: float | None = None  # wall time a tick began waiting for the leader
+    watch: ToleranceWatch | None = None  # its error against its tolerance (the verdict)
 
     @property
     def name(self) -> str:

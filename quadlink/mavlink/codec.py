@@ -68,6 +68,15 @@ WORLD_FIELDS = (
     "t0_ms",
     "hover_throttle",
     "weight_n",
+    # the mission plan (quadlink.mission): its join path, and for the leader the heading; a log
+    # from before the plan holds zeros here, which is no join and the reference's own yaw
+    "join_x_m",
+    "join_y_m",
+    "join_z_m",
+    "join_s",
+    "yaw_start_rad",  # NaN: the reference's own yaw
+    "yaw_end_rad",  # NaN: the start heading held
+    "yaw_rate_rad_s",
 )
 
 

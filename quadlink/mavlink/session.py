@@ -81,6 +81,8 @@ class Telemetry:
     battery_voltage_v: float | None = None
     landed_state: int | None = None
     position_stamps: deque[int] = field(default_factory=lambda: deque(maxlen=64))
+    prearm_ok: bool | None = None  # SYS_STATUS's pre-arm check bit; None: not reported
+    ekf_flags: int | None = None  # ArduPilot's EKF_STATUS_REPORT flags; None: not reported
 
     def position_rate_hz(self) -> float:
         """LOCAL_POSITION_NED's rate in the vehicle's own time (any speed-up, lockstep)."""
@@ -192,8 +194,14 @@ class Session:
         self.telemetry.home = home_of(m)
 
     def _sys_status(self, m: Any, wall: float) -> None:
+        bit = mav.MAV_SYS_STATUS_PREARM_CHECK
+        if int(m.onboard_control_sensors_present) & bit:
+            self.telemetry.prearm_ok = bool(int(m.onboard_control_sensors_health) & bit)
         self.telemetry.battery_remaining = int(m.battery_remaining)
         self.telemetry.battery_voltage_v = m.voltage_battery / 1000.0 if m.voltage_battery != 0xFFFF else None
+
+    def _ekf_status(self, m: Any, wall: float) -> None:
+        self.telemetry.ekf_flags = int(m.flags)
 
     def _ext_state(self, m: Any, wall: float) -> None:
         self.telemetry.landed_state = int(m.landed_state)
@@ -341,6 +349,7 @@ _HANDLERS = {
     "HOME_POSITION": Session._home,
     "SYS_STATUS": Session._sys_status,
     "EXTENDED_SYS_STATE": Session._ext_state,
+    "EKF_STATUS_REPORT": Session._ekf_status,
     "STATUSTEXT": Session._statustext,
     "COMMAND_ACK": Session._ack,
     "PARAM_VALUE": Session._param_value,

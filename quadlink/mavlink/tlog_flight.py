@@ -8,6 +8,7 @@ Setpoints belong to the vehicle they target, whoever sent them.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -321,4 +322,16 @@ def _take_signals(q: QuadlinkRecords, c: Columns) -> None:
 def _take_world(q: QuadlinkRecords, c: Columns) -> None:
     for i, data in zip(c.fields["array_id"], c.fields["data"], strict=True):
         v = join_float64(data[: 2 * len(WORLD_FIELDS)])
-        q.world[int(i)] = WorldRecord(v[0:3].copy(), float(v[3]), float(v[4]), float(v[5]), float(v[6]))
+        heading = None
+        if math.isfinite(v[12]) and v[14] > 0.0:
+            heading = (float(v[12]), float(v[13]), float(v[14]))
+        q.world[int(i)] = WorldRecord(
+            v[0:3].copy(),
+            float(v[3]),
+            float(v[4]),
+            float(v[5]),
+            float(v[6]),
+            v[7:10].copy(),
+            float(v[10]),
+            heading,
+        )

@@ -36,8 +36,10 @@ def metrics(f: Flight, s: Scenario | None) -> dict[str, Any]:
         shift = (
             np.array([0.0, 0.0, s.flight.takeoff_altitude_m]) if s.flight.start == "takeoff" else np.zeros(3)
         )
+        tracks = [m.track for m in f.members]
+        joins = [m.join for m in f.members]
         doc = metrics_document(
-            s, names, roles, [m.track for m in f.members], extra, f.scenario_offset_s, shift, slots
+            s, names, roles, tracks, extra, f.scenario_offset_s, shift, slots, f.reference(s), joins
         )
         doc["diverged"] = any(
             max(v.get("max_abs_m", [0.0])) > s.metrics.diverge_error_m for v in doc["vehicles"].values()

@@ -25,6 +25,8 @@ from ..formation import offsets_in_world
 from ..frames import geodetic_to_enu
 from ..mavlink.codec import SIGNAL_FIELDS
 from ..mavlink.modes import follows_setpoints_name
+from ..mission import Heading, Join, MissionReference
+from ..trajectory import Trajectory
 
 Array = NDArray[np.float64]
 _SIG = {name: k for k, name in enumerate(SIGNAL_FIELDS)}
@@ -49,6 +51,7 @@ class Member:
     att_rows: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     kin_rows: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     track: Track = field(default_factory=Track)
+    join: Join = field(default_factory=Join)  # its path to its place at mission start (quadlink logs)
 
 
 @dataclass
@@ -60,6 +63,16 @@ class Flight:
     t0_log_s: float = 0.0  # the log time of track time 0 (quadlink logs: of the first tick)
     scenario_offset_s: float = 0.0
     alignment_s: float | None = None  # other logs with a config: the fitted shift of mission time 0
+    heading: Heading | None = None  # quadlink logs: the mission's heading (None: the reference's yaw)
+
+    def reference(self, s: Scenario) -> Trajectory:
+        """What the leader was asked to fly: the config's reference with the flight's heading
+        and the leader's join (``quadlink.mission``), as ``quadlink fly`` flew it."""
+        lead = next((m for m in self.members if m.role == "leader"), None)
+        join = lead.join if lead is not None else Join()
+        if self.heading is None and join.duration_s <= 0.0:
+            return s.reference
+        return MissionReference(s.reference, self.heading, join)
 
     def to_track_time(self, t_log_s: Array, m: Member | None = None) -> Array:
         """Log times [s] on the tracks' clock. A quadlink log is stamped in wall time, and a
@@ -107,11 +120,16 @@ def _ours(flog: FlightLog, q: QuadlinkRecords, s: Scenario | None) -> Flight:
             flog.problems.append(f"{name} (sysid {sysid}): {what}: not measured")
             continue
         m = Member(index, name, role, sysid, v, w.origin_enu, w.clock_offset_ms, w.hover_throttle, w.weight_n)
+        m.join = Join((float(w.join_enu_m[0]), float(w.join_enu_m[1]), float(w.join_enu_m[2])), w.join_s)
         t0 = w.t0_ms
         _ticks(m, q, t0)
         members.append(m)
     t0_ms = next(iter(q.world.values())).t0_ms
     f = Flight(flog, members, True, t0_ms)
+    lead_world = next((q.world.get(i) for i, _n, role, _s in table if role == "leader"), None)
+    if lead_world is not None and lead_world.heading is not None:
+        start, end, rate = lead_world.heading
+        f.heading = Heading(start, None if math.isnan(end) else end, rate)
     if s is not None:
         _check_reference(f, q, s)
     if members and members[0].tick_log_t.size:
@@ -148,7 +166,7 @@ def _check_reference(f: Flight, q: QuadlinkRecords, s: Scenario) -> None:
         return
     des = sig.values[lead.tick_rows, _SIG["des_x_m"] : _SIG["des_z_m"] + 1]
     shift = np.array([0.0, 0.0, s.flight.takeoff_altitude_m]) if s.flight.start == "takeoff" else np.zeros(3)
-    gap = np.linalg.norm(s.reference(np.array(lead.track.t)).pos + shift - des, axis=1)
+    gap = np.linalg.norm(f.reference(s)(np.array(lead.track.t)).pos + shift - des, axis=1)
     worst = float(np.nanmax(gap)) if gap.size else 0.0
     if worst > MISMATCH_M:
         raise QuadlinkError(

@@ -26,7 +26,15 @@ from .. import frames
 from ..config import Scenario
 from ..control.gains import GainSet
 from ..control.leader import Limits
-from ..flight.control import BiasObserver, Command, FollowerTick, Kinematics, OuterLoop, followers_step
+from ..flight.control import (
+    BiasObserver,
+    Command,
+    FollowerTick,
+    Kinematics,
+    OuterLoop,
+    followers_step,
+    joining,
+)
 from ..mavlink.codec import SIGNAL_FIELDS, ThrustProfile
 from .rebuild import Flight, Member, accepted
 from .result import WhatIfVehicle
@@ -185,7 +193,7 @@ def _pass(f: Flight, s: Scenario, states: list[_State], ticks: list[_Tick], shif
         st.kin, st.kin_row = kin, int(st.m.kin_rows[tk.row])
         t_act = kin.t + tk.horizon_s
         state = kin.predicted(t_act, st.schedule)
-        ref = s.reference(np.array([t_act]))
+        ref = f.reference(s)(np.array([t_act]))
         if st.m.role == "leader":
             cmd = st.loop.leader_step(t_act, state, ref.pos[0] + shift, ref.vel[0], float(ref.yaw[0]))
             _finish(st, tk.row, t_act, cmd)
@@ -197,6 +205,7 @@ def _pass(f: Flight, s: Scenario, states: list[_State], ticks: list[_Tick], shif
         leader = lead_kin.predicted(t_act, lead.schedule)
         d, dd = s.formation.offsets(np.array([t_act]))
         slot = st.m.index - 1
+        state = joining(state, st.m.join, t_act)
         batch.append(
             (
                 st,

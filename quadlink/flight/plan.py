@@ -1,0 +1,74 @@
+"""The mission planned from where the vehicles are at its start (``quadlink.mission``): the
+leader's reference turned to its heading, and every vehicle's join path."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..config import Scenario
+from ..formation import offsets_in_world
+from ..mission import Heading, Join, MissionReference, plan_join
+
+Array = NDArray[np.float64]
+
+SAME_HEADING_RAD = math.radians(0.5)  # a configured yaw this close is flown as configured
+
+
+@dataclass(frozen=True)
+class MissionPlan:
+    reference: MissionReference  # the leader's, its join included
+    joins: tuple[Join, ...] = field(default_factory=tuple)  # the followers', by formation slot
+
+    @property
+    def join_s(self) -> float:
+        """When the last vehicle is in its place [s of mission time]."""
+        return max([self.reference.join.duration_s, *(j.duration_s for j in self.joins)], default=0.0)
+
+    def follower_join(self, slot: int) -> Join:
+        return self.joins[slot] if slot < len(self.joins) else Join()
+
+
+def heading(s: Scenario, leader_yaw: float) -> Heading | None:
+    """None: the configured reference's own yaw (the leader already faces it). Otherwise the
+    leader's heading held, or turned to the configured yaw at flight.yaw_rate_deg_s."""
+    rate = math.radians(s.flight.yaw_rate_deg_s)
+    if not s.reference_yaw_given:
+        return Heading(leader_yaw, None, rate)
+    target = float(s.reference(np.array([0.0])).yaw[0])
+    turn = (target - leader_yaw + math.pi) % (2.0 * math.pi) - math.pi
+    if abs(turn) < SAME_HEADING_RAD:
+        return None
+    return Heading(leader_yaw, target, rate)
+
+
+def plan_mission(
+    s: Scenario,
+    ref_shift: Array,
+    leader_yaw: float,
+    leader_pos: Array | None = None,
+    follower_pos: list[Array | None] | None = None,
+) -> MissionPlan:
+    """The plan from the vehicles' world positions at mission start (None: no joins, as
+    before the mission, for the pre-flight checks). follower_pos is by formation slot."""
+    f = s.flight
+    head = heading(s, leader_yaw)
+    base = MissionReference(s.reference, head)
+    if leader_pos is None:
+        return MissionPlan(base)
+    start = base(np.array([0.0]))
+    leader_join = plan_join(
+        leader_pos - (start.pos[0] + ref_shift), f.join_speed_m_s, f.join_accel_m_s2, f.join_min_m
+    )
+    d, _ = s.formation.offsets(np.array([0.0]))
+    joins = []
+    for slot, pos in enumerate(follower_pos or []):
+        if pos is None:
+            joins.append(Join())
+            continue
+        slot_world = leader_pos + offsets_in_world(d[0, slot], leader_yaw)
+        joins.append(plan_join(pos - slot_world, f.join_speed_m_s, f.join_accel_m_s2, f.join_min_m))
+    return MissionPlan(MissionReference(s.reference, head, leader_join), tuple(joins))

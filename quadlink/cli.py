@@ -310,6 +310,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     companion.add_arguments(comp)
     comp.set_defaults(func=companion.run_from_args)
+    from .flight import characterize
+
+    char = sub.add_parser(
+        "characterize",
+        help="measure one vehicle's attitude response (roll/pitch steps from a hover) and fit its model",
+        description="Step one vehicle's roll and pitch by SET_ATTITUDE_TARGET at 50 Hz from a hover, "
+        "record ATTITUDE at 100 Hz in its own time, and print per axis its dead time (to 5 % of the "
+        "step), 10-90 % rise, overshoot and time until within 10 %, and a first-order-plus-dead-time "
+        "model for the flight config. Refuses a vehicle on the ground unless --takeoff is given; "
+        "Ctrl-C lands.",
+    )
+    characterize.add_arguments(char)
+    char.set_defaults(func=characterize.run_from_args)
     return parser
 
 

@@ -28,7 +28,7 @@ AUTOPILOTS = {mav.MAV_AUTOPILOT_PX4: PX4, mav.MAV_AUTOPILOT_ARDUPILOTMEGA: ARDUP
 # PX4 custom_mode = main << 16 | sub << 24; ArduPilot Copter's are plain numbers.
 PX4_OFFBOARD_MAIN = 6
 PX4_AUTO_MAIN, PX4_LAND_SUB, PX4_TAKEOFF_SUB, PX4_LOITER_SUB = 4, 6, 2, 3
-AP_GUIDED, AP_LAND, AP_GUIDED_NOGPS = 4, 9, 20
+AP_GUIDED, AP_LOITER, AP_LAND, AP_GUIDED_NOGPS = 4, 5, 9, 20
 COMMAND_RETRY_S = 0.5  # as MAVSDK: a command unanswered for 0.5 s is sent again ...
 COMMAND_TRIES = 4  # ... up to 4 times in all
 
@@ -276,6 +276,12 @@ class Session:
         if self.autopilot == PX4:
             return self._set_mode(PX4_OFFBOARD_MAIN, 0)
         return self._set_mode(AP_GUIDED, 0)
+
+    def set_hold(self) -> Pending:
+        """The autopilot's own position hold: AUTO.LOITER (PX4), LOITER (ArduPilot)."""
+        if self.autopilot == PX4:
+            return self._set_mode(PX4_AUTO_MAIN, PX4_LOITER_SUB)
+        return self._set_mode(AP_LOITER, 0)
 
     def land(self) -> Pending:
         return self.command(mav.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)

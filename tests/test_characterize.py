@@ -59,10 +59,12 @@ class Expected:
 
 
 # sitl_mock's paper attitude RISE at 2 kHz (DESIGN.md s6, "sitl_mock today": 20-32 ms, 0.05 s,
-# 16 %, 0.17 s). Measured here from the moment the changed setpoint leaves: 12-25 ms, 0.050 s,
-# 16-17 %, 0.16-0.17 s; its FOPDT fit 34-35 ms behind 0.018-0.019 s (a least-squares FOPDT
-# puts an overshooting response's dead time late).
-COMPANION = Expected((10, 50), (0.02, 0.12), (5, 30), (0.08, 0.35), (0.01, 0.08), (0.005, 0.06))
+# 16 %, 0.17 s). Measured here from the moment the changed setpoint leaves: 11-25 ms, 0.050 s,
+# 16-17 %, 0.16-0.17 s; its FOPDT fit 33-35 ms behind 0.018-0.020 s (a least-squares FOPDT
+# puts an overshooting response's dead time late). The dead time's floor is 5 ms, not 10: the
+# setpoint takes effect on the simulator's next 4 ms tick, and the 5 % crossing, interpolated
+# between 100 Hz samples on the response's quadratic start, reads up to a few ms early.
+COMPANION = Expected((5, 50), (0.02, 0.12), (5, 30), (0.08, 0.35), (0.01, 0.08), (0.005, 0.06))
 # The real autopilots' rows (DESIGN.md s6), for when sitl_mock's default flies them.
 REAL_ARDUPILOT = Expected((50, 95), (0.26, 0.36), (0, 3), (0.33, 0.47), (0.03, 0.12), (0.09, 0.2))
 REAL_PX4 = Expected((70, 110), (0.26, 0.38), (0, 4), (0.36, 0.52), (0.04, 0.14), (0.09, 0.2))

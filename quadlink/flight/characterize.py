@@ -646,7 +646,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="FILE.yaml",
         help="write the model as a flight-config snippet (attitude: {loop, model})",
     )
-    parser.add_argument("--tlog", metavar="FILE", help="record every MAVLink message in and out (.tlog)")
+    parser.add_argument(
+        "--tlog", metavar="FILE", help="record every MAVLink message in and out (.tlog, appended to FILE)"
+    )
     parser.add_argument(
         "--connect-timeout",
         type=float,

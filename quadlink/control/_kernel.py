@@ -28,6 +28,9 @@ _KERNEL_FILES = (
     "sitl_mock/vehicle.py",
 )
 _KEEP_CACHES = 4
+# Modules under those patterns that no kernel compiles or reads a constant of (numba freezes
+# the globals a kernel reads, so a module of constants must stay in the key).
+_NO_KERNELS = frozenset({"response.py", "gain_rule.py", "gains.py"})
 
 
 def _source_digest() -> str:
@@ -35,6 +38,8 @@ def _source_digest() -> str:
     h = hashlib.sha256()
     for pattern in _KERNEL_FILES:
         for f in sorted(root.glob(pattern)):
+            if f.name in _NO_KERNELS:
+                continue  # plain Python the kernels never see: editing it keeps the cache
             h.update(f.name.encode())
             h.update(f.read_bytes())
     return h.hexdigest()[:16]

@@ -5,7 +5,7 @@ Keys, every one optional::
 
     flight:   {start: ground | takeoff, takeoff_altitude_m: 2.5, prediction: true,
                telemetry_hz: 50, timesync_hz: 5, yaw_rate_deg_s: 15,
-               join: {speed_m_s: 1.0, accel_m_s2: 0.5, min_m: 0.1}}
+               join: {speed_m_s: 1.0, accel_m_s2: 0.5, min_m: 0.1, min_m_s: 0.05}}
     world:    {frame: gps | offsets, origin: {lat_deg, lon_deg, alt_m}}  # default: the leader's home
     timeouts: {connect_s: 15, telemetry_s: 0.5, preflight_s: 30, disarm_s: 120}
     failsafe: {leader_lost: hold_then_land | hold | land, hold_s: 5, battery_min_pct: 20}
@@ -68,7 +68,8 @@ class FlightConfig:
     yaw_rate_deg_s: float = 15.0  # the most the mission's heading turns to a configured yaw
     join_speed_m_s: float = 1.0  # a vehicle's path from where it starts to its place: peak speed
     join_accel_m_s2: float = 0.5  # ... and acceleration
-    join_min_m: float = 0.1  # closer than this it starts in place
+    join_min_m: float = 0.1  # closer than this, and ...
+    join_min_m_s: float = 0.05  # ... slower than this against where it should be: it starts in place
     world_frame: str = "gps"  # gps | offsets
     gps_origin: tuple[float, float, float] | None = None  # lat deg, lon deg, alt m AMSL
     connect_timeout_s: float = 15.0
@@ -100,6 +101,7 @@ def read_flight(root: Node) -> FlightConfig:
         j.number("speed_m_s", 1.0, positive=True),
         j.number("accel_m_s2", 0.5, positive=True),
         j.number("min_m", 0.1, minimum=0.0),
+        j.number("min_m_s", 0.05, minimum=0.0),
     )
     j.finish()
     f.finish()
@@ -143,6 +145,7 @@ def read_flight(root: Node) -> FlightConfig:
         join_speed_m_s=join[0],
         join_accel_m_s2=join[1],
         join_min_m=join[2],
+        join_min_m_s=join[3],
         world_frame=frame,
         gps_origin=origin,
         connect_timeout_s=timeouts[0],

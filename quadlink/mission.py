@@ -32,6 +32,8 @@ Array = NDArray[np.float64]
 # multiples of (distance / duration) in speed and (distance / duration^2) in acceleration.
 _PEAK_SPEED = 1.875
 _PEAK_ACCEL = 10.0 / math.sqrt(3.0)
+_TAU = np.linspace(0.0, 1.0, 201)
+_JOIN_LONGEST_S = 120.0
 
 
 def _quintic(tau: Array) -> tuple[Array, Array]:
@@ -41,8 +43,23 @@ def _quintic(tau: Array) -> tuple[Array, Array]:
     return 10 * x**3 - 15 * x**4 + 6 * x**5, (30 * x**2 - 60 * x**3 + 30 * x**4) * inside
 
 
+def _hermite(tau: Array) -> tuple[Array, Array, Array, Array, Array, Array]:
+    """The quintic Hermite bases from (value, slope, 0 curvature) at 0 to rest at 1:
+    (h0, h0', h0'', h1, h1', h1'') at tau, clipped to [0, 1]: h0 carries the start value,
+    h1 the start slope."""
+    x = np.clip(tau, 0.0, 1.0)
+    h0 = 1 - 10 * x**3 + 15 * x**4 - 6 * x**5
+    d0 = -30 * x**2 + 60 * x**3 - 30 * x**4
+    dd0 = -60 * x + 180 * x**2 - 120 * x**3
+    h1 = x - 6 * x**3 + 8 * x**4 - 3 * x**5
+    d1 = 1 - 18 * x**2 + 32 * x**3 - 15 * x**4
+    dd1 = -36 * x + 96 * x**2 - 60 * x**3
+    return h0, d0, dd0, h1, d1, dd1
+
+
 def travel_time(distance: float, speed_max: float, accel_max: float) -> float:
-    """The shortest quintic over distance with peak speed and acceleration within bounds [s]."""
+    """The shortest rest-to-rest quintic over distance with peak speed and acceleration
+    within bounds [s]."""
     if distance <= 0.0:
         return 0.0
     return max(_PEAK_SPEED * distance / speed_max, math.sqrt(_PEAK_ACCEL * distance / accel_max))
@@ -50,28 +67,59 @@ def travel_time(distance: float, speed_max: float, accel_max: float) -> float:
 
 @dataclass(frozen=True)
 class Join:
-    """A vehicle's start error offset_enu_m (3,) [m], taken away over duration_s [s]."""
+    """A vehicle's start error offset_enu_m (3,) [m] and its rate rate_enu_m_s (3,) [m/s],
+    taken away over duration_s [s] along a quintic that ends at rest (no step in position
+    or in speed: a follower whose slot already moves starts with its slot's speed as error)."""
 
     offset_enu_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     duration_s: float = 0.0
+    rate_enu_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def at(self, t: Array) -> tuple[Array, Array]:
         """(offset (T, 3), its rate (T, 3)) at mission times t (T,)."""
         t = np.asarray(t, dtype=np.float64).reshape(-1)
-        off = np.asarray(self.offset_enu_m, dtype=np.float64)
         if self.duration_s <= 0.0:
             return np.zeros((t.size, 3)), np.zeros((t.size, 3))
-        s, ds = _quintic(t / self.duration_s)
-        return (1.0 - s)[:, None] * off, (-ds / self.duration_s)[:, None] * off
+        p0, v0, dur = np.asarray(self.offset_enu_m), np.asarray(self.rate_enu_m_s), self.duration_s
+        h0, d0, _dd0, h1, d1, _dd1 = _hermite(t / dur)
+        inside = ((t >= 0.0) & (t < dur)).astype(np.float64)[:, None]
+        off = h0[:, None] * p0 + (h1 * dur)[:, None] * v0
+        rate = (d0 / dur)[:, None] * p0 + d1[:, None] * v0
+        return off, rate * inside
 
 
-def plan_join(offset_enu_m: Array, speed_max: float, accel_max: float, min_m: float) -> Join:
-    """The join for a start error; none below min_m [m] (already where it should be)."""
+def _peaks(p0: Array, v0: Array, dur: float) -> tuple[float, float]:
+    _h0, d0, dd0, _h1, d1, dd1 = _hermite(_TAU)
+    vel = (d0 / dur)[:, None] * p0 + d1[:, None] * v0
+    acc = (dd0 / dur**2)[:, None] * p0 + (dd1 / dur)[:, None] * v0
+    return float(np.linalg.norm(vel, axis=1).max()), float(np.linalg.norm(acc, axis=1).max())
+
+
+def plan_join(
+    offset_enu_m: Array,
+    speed_max: float,
+    accel_max: float,
+    min_m: float,
+    rate_enu_m_s: Array | None = None,
+    min_m_s: float = 0.05,
+) -> Join:
+    """The shortest join for a start error and its rate whose speed and acceleration stay
+    within bounds (a start already faster than speed_max keeps that speed as its bound);
+    none below min_m [m] and min_m_s [m/s] (already where it should be, as it should move)."""
     off = np.asarray(offset_enu_m, dtype=np.float64)
-    dist = float(np.linalg.norm(off))
-    if not math.isfinite(dist) or dist < min_m:
+    rate = np.zeros(3) if rate_enu_m_s is None else np.asarray(rate_enu_m_s, dtype=np.float64)
+    dist, speed = float(np.linalg.norm(off)), float(np.linalg.norm(rate))
+    if not (math.isfinite(dist) and math.isfinite(speed)) or (dist < min_m and speed < min_m_s):
         return Join()
-    return Join((float(off[0]), float(off[1]), float(off[2])), travel_time(dist, speed_max, accel_max))
+    v_max = max(speed_max, speed)
+    dur = max(travel_time(dist, speed_max, accel_max), 0.1)
+    while dur < _JOIN_LONGEST_S:
+        v, a = _peaks(off, rate, dur)
+        if v <= v_max * (1 + 1e-9) and a <= accel_max * (1 + 1e-9):
+            break
+        dur *= 1.02
+    vec = (float(off[0]), float(off[1]), float(off[2]))
+    return Join(vec, dur, (float(rate[0]), float(rate[1]), float(rate[2])))
 
 
 @dataclass(frozen=True)

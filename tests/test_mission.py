@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from quadlink.config import load_scenario
+from quadlink.flight.control import Kinematics
 from quadlink.flight.plan import plan_mission
 from quadlink.flight.verdict import ToleranceWatch, failure_line, oscillating, phases
 from quadlink.formation import offsets_in_world
@@ -24,7 +25,7 @@ def test_a_join_keeps_within_its_speed_and_acceleration(dist: float) -> None:
     off = dist * np.array([0.6, 0.8, 0.0])
     j = plan_join(off, speed_max=1.0, accel_max=0.5, min_m=0.1)
     pos, vel = j.at(T)
-    assert np.allclose(pos[0], off) and np.allclose(pos[T > j.duration_s], 0.0)
+    assert np.allclose(pos[0], off) and np.allclose(pos[j.duration_s < T], 0.0)
     acc = np.gradient(vel[:, 0], T)
     speed = np.linalg.norm(vel, axis=1)
     assert speed.max() <= 1.0 + 1e-6 and np.abs(np.gradient(speed, T)).max() <= 0.5 + 1e-3
@@ -49,19 +50,25 @@ def test_a_heading_turns_the_short_way_within_its_rate() -> None:
     assert np.all(held_yaw == 1.0) and np.all(held_rate == 0.0)
 
 
+def _still(pos: np.ndarray, yaw: float = 0.0) -> Kinematics:
+    return Kinematics(0.0, np.asarray(pos, dtype=np.float64), np.zeros(3), yaw, 0.0, np.zeros(3))
+
+
 def test_the_plan_holds_the_leaders_heading_and_joins_from_where_they_stand(tmp_path: Path) -> None:
     """A leader facing north (SITL's boot heading), a reference without a yaw: the slots turn
     with the leader, and a follower standing on its yaw-0 slot joins its north slot."""
-    cfg = formation_config(tmp_path, reference={"kind": "line", "velocity_enu_m_s": [0, 0, 0.05]})
+    cfg = formation_config(
+        tmp_path,
+        reference={"kind": "line", "velocity_enu_m_s": [0, 0, 0.0]},
+        formation={"kind": "rotating_polygon", "count": 6, "radius_m": 6, "rate_rad_s": 0.0},
+    )
     s = load_scenario(cfg)
     assert not s.reference_yaw_given
     north = math.pi / 2
     d, _ = s.formation.offsets(np.array([0.0]))
     yaw0_slot = d[0, 0]  # follower1 stands where a yaw-0 formation would want it
-    leader = np.zeros(3)
-    plan = plan_mission(
-        s, np.zeros(3), north, leader, [yaw0_slot, *(offsets_in_world(d[0, i], north) for i in range(1, 6))]
-    )
+    followers = [_still(yaw0_slot), *(_still(offsets_in_world(d[0, i], north)) for i in range(1, 6))]
+    plan = plan_mission(s, np.zeros(3), north, _still(np.zeros(3), north), followers)
     ref = plan.reference(np.array([0.0, 50.0]))
     assert np.allclose(ref.yaw, north) and np.allclose(ref.yaw_rate, 0.0)
     j = plan.follower_join(0)
@@ -69,6 +76,23 @@ def test_the_plan_holds_the_leaders_heading_and_joins_from_where_they_stand(tmp_
     assert np.allclose(j.offset_enu_m, expected) and j.duration_s > 5.0
     assert all(plan.follower_join(i).duration_s == 0.0 for i in range(1, 6))
     assert plan.join_s == j.duration_s
+
+
+def test_a_moving_slot_is_joined_from_rest(tmp_path: Path) -> None:
+    """The rotating hexagon's slots move at radius x rate from t = 0: a follower at rest on
+    its slot starts with that speed as its join rate, not as a step in its error's rate."""
+    s = load_scenario(formation_config(tmp_path))  # 6 m at 0.1 rad/s: 0.6 m/s
+    d, dd = s.formation.offsets(np.array([0.0]))
+    followers = [_still(d[0, i]) for i in range(6)]
+    plan = plan_mission(s, np.zeros(3), 0.0, _still(np.zeros(3)), followers)
+    for i in range(6):
+        j = plan.follower_join(i)
+        assert np.allclose(j.rate_enu_m_s, -dd[0, i]) and np.allclose(j.offset_enu_m, 0.0, atol=1e-12)
+        off, rate = j.at(np.array([0.0, j.duration_s]))
+        assert np.allclose(rate[0], -dd[0, i]) and np.allclose(off[1], 0.0) and np.allclose(rate[1], 0.0)
+        _, rate = j.at(T)
+        accel = np.gradient(rate, T, axis=0)
+        assert np.linalg.norm(accel, axis=1).max() <= s.flight.join_accel_m_s2 * 1.01
 
 
 def test_a_configured_yaw_is_turned_to_from_the_leaders_heading(tmp_path: Path) -> None:

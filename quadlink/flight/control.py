@@ -171,10 +171,16 @@ class OuterLoop:
             followers_step([FollowerTick(loop, 0.0, still, still, z, z, 0.0) for loop in (self, twin)])
         self.reset()
 
-    def reset(self) -> None:
-        """On (re)entering offboard: integrators to zero, e2(0) taken again."""
+    def reset(self, airborne: bool = False) -> None:
+        """On (re)entering offboard: integrators to zero, e2(0) taken again. In the air the
+        leader's RISE integral starts at the hover thrust instead: its output is the thrust
+        vector itself, zero at its start, which on the ground is the paper's start from rest
+        but in a hover would drop the vehicle until the integral has learnt its weight (a
+        follower's ISMC adds gravity to its acceleration and needs no such start)."""
         if self.leader is not None:
             self.leader.reset()
+            if airborne:
+                self.leader.integral[:, 2] = self.hover_thrust_n
         if self.follower is not None:
             self.follower.reset()
         self.last_t = -math.inf

@@ -44,11 +44,17 @@ class GainPlanner:
         return self.s.attitude.response(autopilot, cfg.attitude_model)
 
     def gains(
-        self, cfg: VehicleConfig, autopilot: str, weight_n: float, delay_s: float
+        self,
+        cfg: VehicleConfig,
+        autopilot: str,
+        weight_n: float,
+        delay_s: float,
+        response: VehicleResponse | None = None,
     ) -> tuple[GainSet, str]:
-        """(gains, one line saying what they are and the margins they have)."""
+        """(gains, one line saying what they are and the margins they have); response: the
+        vehicle's as identified in flight, else the config's or the autopilot's default."""
         s = self.s
-        response = self.response(cfg, autopilot)
+        response = response or self.response(cfg, autopilot)
         period = 1.0 / s.rates.outer_hz
         mass = weight_n / GRAVITY
         model = response.attitude

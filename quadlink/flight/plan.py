@@ -10,8 +10,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..config import Scenario
-from ..formation import offsets_in_world
+from ..control.follower import formation_error
 from ..mission import Heading, Join, MissionReference, plan_join
+from .control import Kinematics
 
 Array = NDArray[np.float64]
 
@@ -49,26 +50,40 @@ def plan_mission(
     s: Scenario,
     ref_shift: Array,
     leader_yaw: float,
-    leader_pos: Array | None = None,
-    follower_pos: list[Array | None] | None = None,
+    leader: Kinematics | None = None,
+    followers: list[Kinematics | None] | None = None,
 ) -> MissionPlan:
-    """The plan from the vehicles' world positions at mission start (None: no joins, as
-    before the mission, for the pre-flight checks). follower_pos is by formation slot."""
+    """The plan from the vehicles' states at mission start (world ENU; None: no joins, as
+    before the mission, for the pre-flight checks). followers is by formation slot. Each
+    join takes away the error and its rate that the laws would otherwise see as a step: the
+    leader's against its reference, a follower's formation error (Eq. 53-55) against the
+    leader as it is."""
     f = s.flight
     head = heading(s, leader_yaw)
     base = MissionReference(s.reference, head)
-    if leader_pos is None:
+    if leader is None:
         return MissionPlan(base)
     start = base(np.array([0.0]))
-    leader_join = plan_join(
-        leader_pos - (start.pos[0] + ref_shift), f.join_speed_m_s, f.join_accel_m_s2, f.join_min_m
-    )
-    d, _ = s.formation.offsets(np.array([0.0]))
+
+    def join(err: Array, err_rate: Array) -> Join:
+        return plan_join(-err, f.join_speed_m_s, f.join_accel_m_s2, f.join_min_m, -err_rate, f.join_min_m_s)
+
+    leader_join = join(start.pos[0] + ref_shift - leader.pos, start.vel[0] - leader.vel)
+    d, dd = s.formation.offsets(np.array([0.0]))
     joins = []
-    for slot, pos in enumerate(follower_pos or []):
-        if pos is None:
+    for slot, k in enumerate(followers or []):
+        if k is None:
             joins.append(Join())
             continue
-        slot_world = leader_pos + offsets_in_world(d[0, slot], leader_yaw)
-        joins.append(plan_join(pos - slot_world, f.join_speed_m_s, f.join_accel_m_s2, f.join_min_m))
+        e, e_dot = formation_error(
+            leader.pos.reshape(1, 3),
+            leader.vel.reshape(1, 3),
+            np.array([leader.yaw]),
+            np.array([leader.yaw_rate]),
+            d[0, slot].reshape(1, 3),
+            dd[0, slot].reshape(1, 3),
+            k.pos.reshape(1, 3),
+            k.vel.reshape(1, 3),
+        )
+        joins.append(join(e[0], e_dot[0]))
     return MissionPlan(MissionReference(s.reference, head, leader_join), tuple(joins))

@@ -31,6 +31,7 @@ from ..trajectory import Trajectory
 from . import preflight
 from .control import FollowerTick, Kinematics, OuterLoop, followers_step, joining
 from .gains import GainPlanner, loop_delay_s
+from .identify import Identification
 from .io import FlightIO, Log
 from .plan import MissionPlan, plan_mission
 from .record import Track, metrics_document
@@ -40,12 +41,19 @@ from .verdict import failure_line, oscillating_from, watch_for
 
 GRAVITY = 9.81
 STREAM_BEFORE_OFFBOARD_S = 1.2  # PX4: setpoints must stream > 1 s before OFFBOARD is taken
+IDENTIFY_BUDGET_S = 60.0  # wall time the in-flight identification may add to the offboard wait
 OFFBOARD_TRIES = 3  # a switch refused because the stream broke is asked again after a fresh one
 LEADER_WAIT_S = 0.003  # wall time a follower's tick may wait for the leader's same-time state
 OFFSET_SAMPLES = 64
 
 # phases
-CONNECTING, STREAMING, MISSION, ENDING = "connecting", "streaming", "mission", "ending"
+CONNECTING, STREAMING, IDENTIFYING, MISSION, ENDING = (
+    "connecting",
+    "streaming",
+    "identifying",
+    "mission",
+    "ending",
+)
 
 
 @dataclass
@@ -101,6 +109,7 @@ class Flight(FlightIO):
         self._follower_batch: list[tuple[FlightVehicle, int, float, FollowerTick]] = []
         self._ref_cache: dict[float, Any] = {}
         self.gain_planner = GainPlanner(s)
+        self._gain_notes: dict[str, str] = {}
         self.plan = plan_mission(s, self._ref_shift(), 0.0)  # replaced at mission start
         self._offset_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         # Telemetry read -> setpoint sent, per tick [s] (the benchmarks' figure).
@@ -149,7 +158,7 @@ class Flight(FlightIO):
             )
             delay = loop_delay_s(s, v.session.lag_s, lockstep)
             gains, note = self.gain_planner.gains(v.cfg, v.session.autopilot, v.profile.weight_n, delay)
-            self.log(f"  {v.name}: {note}")
+            self._log_gains(v, note)
             v.loop = OuterLoop(v.role, gains, limits, v.profile.weight_n)
             v.loop.warm_up()
         plan = self._preflight_plan()
@@ -195,10 +204,10 @@ class Flight(FlightIO):
         """At mission start, from where every vehicle is: heading and joins."""
         lk = self.leader.kin
         assert lk is not None
-        followers: list[np.ndarray | None] = [None] * (len(self.vehicles) - 1)
+        followers: list[Kinematics | None] = [None] * (len(self.vehicles) - 1)
         for v in self.vehicles[1:]:
-            followers[self._slot(v)] = v.kin.pos.copy() if v.kin is not None else None
-        return plan_mission(self.s, self._ref_shift(), lk.yaw, lk.pos.copy(), followers)
+            followers[self._slot(v)] = v.kin
+        return plan_mission(self.s, self._ref_shift(), lk.yaw, lk, followers)
 
     def _ref_shift(self) -> np.ndarray:
         if self.s.flight.start == "takeoff":
@@ -227,8 +236,11 @@ class Flight(FlightIO):
             # COMMAND_ACK: the telemetry that came with it is the mission's first tick.
             self.wait_for(
                 "switching to offboard: no answer",
-                lambda: self.phase == MISSION or all(p.done for _, p in self._offboard),
-                f.preflight_timeout_s,
+                lambda: (
+                    self.phase == MISSION
+                    or (self.phase == STREAMING and all(p.done for _, p in self._offboard))
+                ),
+                f.preflight_timeout_s + (IDENTIFY_BUDGET_S if self.s.attitude.identify else 0.0),
             )
             if self.phase == MISSION:
                 break
@@ -261,7 +273,7 @@ class Flight(FlightIO):
         self._ref_cache.clear()
         for v in self.vehicles:
             assert v.loop is not None
-            v.loop.reset()
+            v.loop.reset(airborne=self.s.flight.start == "takeoff")
             v.state = FLYING
             v.offboard_seen = False
             v.schedule.clear()
@@ -300,6 +312,7 @@ class Flight(FlightIO):
             *join.offset_enu_m,
             join.duration_s,
             *heading,
+            *join.rate_enu_m_s,
         ]
         self.log_message(codec.world_record(v.index, self.t0_ms, values))
 
@@ -375,6 +388,11 @@ class Flight(FlightIO):
             and len(self._offboard) == len(self.vehicles)
             and all(p.done for _, p in self._offboard)
         ):
+            if self.s.attitude.identify and all(p.ok for _, p in self._offboard):
+                self._begin_identification()
+            else:
+                self._start_mission()
+        if self.phase == IDENTIFYING and self._identified():
             self._start_mission()
         for v in self.vehicles:
             if not v.session.new_position or v.session.telemetry.attitude is None:
@@ -429,6 +447,10 @@ class Flight(FlightIO):
             accel,
             None if bias is None else bias.copy(),
         )
+        if self.phase == IDENTIFYING:
+            self._maybe_timesync(v, p.stamp_ms)
+            self._send_identification(v, p)
+            return
         if self.phase in (CONNECTING, STREAMING) or (self.phase == MISSION and v.state == WAITING):
             self._maybe_timesync(v, p.stamp_ms)
             self._send_idle(v, p.stamp_ms)
@@ -438,6 +460,68 @@ class Flight(FlightIO):
             # that answers it; a request behind it would be read a period late, as delay.
             self._maybe_timesync(v, p.stamp_ms)
             self._control_tick(v, p.stamp_ms)
+
+    # ------------------------------------------------------------------ identification
+    def _begin_identification(self) -> None:
+        """Every vehicle in offboard, hovering: measure each one's attitude response."""
+        self.phase = IDENTIFYING
+        self.log("quadlink fly: identifying each vehicle's attitude response (about 7 s, +-3 deg)")
+        for v in self.vehicles:
+            pos, a = v.world_position(), v.session.telemetry.attitude
+            assert v.profile is not None and pos is not None and a is not None
+            v.ident = Identification(v.profile.hover_throttle, float(pos[2]), float(a.euler_enu_flu[2]))
+
+    def _send_identification(self, v: FlightVehicle, p: Any) -> None:
+        a, pos = v.session.telemetry.attitude, v.world_position()
+        if v.ident is None or a is None or pos is None:
+            return
+        t = p.stamp_ms * 1e-3
+        if v.ident.done(t):  # hold level at hover until every vehicle is done
+            eta, thrust = np.array([0.0, 0.0, v.ident.yaw_rad]), v.ident.hover_throttle
+        else:
+            eta, thrust = v.ident.step(t, a.euler_enu_flu, float(pos[2]), float(p.vel_enu[2]))
+        if v.ident.problem:
+            raise FlightError(f"{preflight.where(v)}: identification stopped: {v.ident.problem}")
+        v.session.link.send(codec.attitude_target(v.session.sysid, p.stamp_ms, eta, thrust))
+
+    def _identified(self) -> bool:
+        """Once every vehicle's test is over: fit, log, and derive the gains from the fits."""
+        if not all(
+            v.ident is not None and v.ident.t0_s is not None and v.ident.done((v.kin_stamp_ms or 0) * 1e-3)
+            for v in self.vehicles
+        ):
+            return False
+        s = self.s
+        lockstep = self.embedded and s.flight.sim is not None and s.flight.sim.lockstep
+        for v in self.vehicles:
+            assert v.ident is not None and v.profile is not None and v.loop is not None
+            model, what = v.ident.model()
+            if model is None:
+                self.log(f"  {v.name}: identification: {what}: flying the configured response")
+                self._event(v, f"identification failed ({what})")
+                continue
+            v.identified = model
+            self.log(f"  {v.name}: identified {what}")
+            self.log_text(
+                f"ql {v.name}: ident {model.dead_time_s * 1e3:.0f} ms {model.time_constant_s:.3f} s"[:50]
+            )
+            response = self.gain_planner.response(v.cfg, v.session.autopilot)
+            response = replace(response, attitude=model)
+            delay = loop_delay_s(s, v.session.lag_s, lockstep)
+            gains, note = self.gain_planner.gains(
+                v.cfg, v.session.autopilot, v.profile.weight_n, delay, response
+            )
+            self._log_gains(v, note)
+            v.loop = OuterLoop(v.role, gains, v.loop.limits, v.profile.weight_n)
+        return True
+
+    def _log_gains(self, v: FlightVehicle, note: str) -> None:
+        """Each vehicle's gains, said once for the vehicles that share them."""
+        if note not in self._gain_notes:
+            self._gain_notes[note] = v.name
+            self.log(f"  {v.name}: {note}")
+        else:
+            self.log(f"  {v.name}: gains as {self._gain_notes[note]}'s")
 
     def _mission_time(self, v: FlightVehicle, stamp_ms: int) -> float:
         if self.t0_ms is None:
@@ -657,7 +741,7 @@ class Flight(FlightIO):
 
     def _resume(self, v: FlightVehicle, why: str) -> None:
         assert v.loop is not None
-        v.loop.reset()  # (re)entering offboard: integrators start again from zero
+        v.loop.reset(airborne=True)  # (re)entering offboard: integrators start again
         v.schedule.clear()
         v.bias.reset()
         v.state = FLYING
@@ -819,6 +903,11 @@ class Flight(FlightIO):
             if what is not None:
                 self.events.append(Event(doc["duration_s"], v.name, what))
                 doc["events"].append({"t_s": doc["duration_s"], "vehicle": v.name, "what": what})
+        doc["identified"] = {
+            v.name: {"dead_time_s": v.identified.dead_time_s, "time_constant_s": v.identified.time_constant_s}
+            for v in self.vehicles
+            if v.identified is not None
+        }
         doc["gains_flown"] = {
             v.name: _gains_doc(v.loop.gains, v.role) for v in self.vehicles if v.loop is not None
         }

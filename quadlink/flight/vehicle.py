@@ -11,9 +11,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..config import VehicleConfig
+from ..control.gain_rule import ResponseModel
 from ..mavlink.codec import ThrustProfile
 from ..mavlink.session import Session
 from .control import BiasObserver, Command, Kinematics, OuterLoop
+from .identify import Identification
 from .verdict import ToleranceWatch
 
 Array = NDArray[np.float64]
@@ -64,6 +66,8 @@ class FlightVehicle:
     back_wall: float | None = None  # wall time its telemetry came back after a loss
     pending_since: float | None = None  # wall time a tick began waiting for the leader
     watch: ToleranceWatch | None = None  # its error against its tolerance (the verdict)
+    ident: Identification | None = None  # attitude.identify: its test after the take-off
+    identified: ResponseModel | None = None  # ... and what it measured
 
     @property
     def name(self) -> str:

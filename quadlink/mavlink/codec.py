@@ -77,6 +77,9 @@ WORLD_FIELDS = (
     "yaw_start_rad",  # NaN: the reference's own yaw
     "yaw_end_rad",  # NaN: the start heading held
     "yaw_rate_rad_s",
+    "join_vx_m_s",
+    "join_vy_m_s",
+    "join_vz_m_s",
 )
 
 

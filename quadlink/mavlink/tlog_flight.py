@@ -331,7 +331,8 @@ def _take_world(q: QuadlinkRecords, c: Columns) -> None:
             float(v[4]),
             float(v[5]),
             float(v[6]),
-            v[7:10].copy(),
-            float(v[10]),
-            heading,
+            join_enu_m=v[7:10].copy(),
+            join_s=float(v[10]),
+            join_rate_enu_m_s=v[14:17].copy(),
+            heading=heading,
         )

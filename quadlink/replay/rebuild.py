@@ -120,7 +120,11 @@ def _ours(flog: FlightLog, q: QuadlinkRecords, s: Scenario | None) -> Flight:
             flog.problems.append(f"{name} (sysid {sysid}): {what}: not measured")
             continue
         m = Member(index, name, role, sysid, v, w.origin_enu, w.clock_offset_ms, w.hover_throttle, w.weight_n)
-        m.join = Join((float(w.join_enu_m[0]), float(w.join_enu_m[1]), float(w.join_enu_m[2])), w.join_s)
+        m.join = Join(
+            (float(w.join_enu_m[0]), float(w.join_enu_m[1]), float(w.join_enu_m[2])),
+            w.join_s,
+            (float(w.join_rate_enu_m_s[0]), float(w.join_rate_enu_m_s[1]), float(w.join_rate_enu_m_s[2])),
+        )
         t0 = w.t0_ms
         _ticks(m, q, t0)
         members.append(m)

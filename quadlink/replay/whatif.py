@@ -80,6 +80,9 @@ def what_if(
     """Re-compute every tick's setpoint with ``gains``; returns flown vs new, per vehicle.
     progress(done, total) [ticks] is called about once a second on long logs."""
     states = [_state(m, s, gains, default_hover) for m in f.members]
+    if s.flight.start == "takeoff":  # the flight started its laws in the air, as fly does
+        for st in states:
+            st.loop.reset(airborne=True)
     ticks = _ticks(f)
     resets = _resets(f)
     shift = np.array([0.0, 0.0, s.flight.takeoff_altitude_m]) if s.flight.start == "takeoff" else np.zeros(3)
@@ -124,7 +127,7 @@ def _state(m: Member, s: Scenario, gains: GainSet, default_hover: float) -> _Sta
 
 
 def _reset(st: _State) -> None:
-    st.loop.reset()
+    st.loop.reset(airborne=True)  # a resume, in the air
     st.schedule.clear()
     st.bias.reset()
 

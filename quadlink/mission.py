@@ -88,8 +88,12 @@ class Join:
         return off, rate * inside
 
 
+_BASES = _hermite(_TAU)  # the bases on a fixed grid: a join's peaks are sums of these, scaled
+
+
 def _peaks(p0: Array, v0: Array, dur: float) -> tuple[float, float]:
-    _h0, d0, dd0, _h1, d1, dd1 = _hermite(_TAU)
+    """(peak speed [m/s], peak acceleration [m/s^2]) of the join (p0, v0) over dur [s]."""
+    _h0, d0, dd0, _h1, d1, dd1 = _BASES
     vel = (d0 / dur)[:, None] * p0 + d1[:, None] * v0
     acc = (dd0 / dur**2)[:, None] * p0 + (dd1 / dur)[:, None] * v0
     return float(np.linalg.norm(vel, axis=1).max()), float(np.linalg.norm(acc, axis=1).max())
@@ -111,14 +115,24 @@ def plan_join(
     dist, speed = float(np.linalg.norm(off)), float(np.linalg.norm(rate))
     if not (math.isfinite(dist) and math.isfinite(speed)) or (dist < min_m and speed < min_m_s):
         return Join()
-    v_max = max(speed_max, speed)
-    dur = max(travel_time(dist, speed_max, accel_max), 0.1)
-    while dur < _JOIN_LONGEST_S:
-        v, a = _peaks(off, rate, dur)
-        if v <= v_max * (1 + 1e-9) and a <= accel_max * (1 + 1e-9):
-            break
-        dur *= 1.02
     vec = (float(off[0]), float(off[1]), float(off[2]))
+    if speed == 0.0:  # rest to rest: the quintic's peaks are known exactly
+        return Join(vec, travel_time(dist, speed_max, accel_max))
+    v_max = max(speed_max, speed) * (1 + 1e-9)
+
+    def within(dur: float) -> bool:
+        v, a = _peaks(off, rate, dur)
+        return v <= v_max and a <= accel_max * (1 + 1e-9)
+
+    # Longer is gentler (both peaks fall towards the start's own speed and zero): bisect on
+    # the duration between a short one that breaks a bound and one that keeps both.
+    lo, hi = 0.05, max(travel_time(dist, speed_max, accel_max), 0.1)
+    while not within(hi) and hi < _JOIN_LONGEST_S:
+        lo, hi = hi, hi * 2.0
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if within(mid) else (mid, hi)
+    dur = min(hi, _JOIN_LONGEST_S)
     return Join(vec, dur, (float(rate[0]), float(rate[1]), float(rate[2])))
 
 

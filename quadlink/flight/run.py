@@ -149,6 +149,7 @@ class Flight(FlightIO):
         checks = preflight.read_parameters(self, s, f.preflight_timeout_s, self.known_hover)
         preflight.place_in_world(self, s, f.preflight_timeout_s, spawn_origins=self.embedded)
         lockstep = self.embedded and s.flight.sim is not None and s.flight.sim.lockstep
+        delay = loop_delay_s(s, self._fleet_lag_s(), lockstep)
         for v in self.vehicles:
             assert v.profile is not None
             limits = Limits(
@@ -156,7 +157,6 @@ class Flight(FlightIO):
                 s.limits.thrust_min_weight * v.profile.weight_n,
                 min(s.limits.thrust_max_weight * v.profile.weight_n, v.profile.max_thrust_n),
             )
-            delay = loop_delay_s(s, v.session.lag_s, lockstep)
             gains, note = self.gain_planner.gains(v.cfg, v.session.autopilot, v.profile.weight_n, delay)
             self._log_gains(v, note)
             v.loop = OuterLoop(v.role, gains, limits, v.profile.weight_n)
@@ -507,13 +507,19 @@ class Flight(FlightIO):
             )
             response = self.gain_planner.response(v.cfg, v.session.autopilot)
             response = replace(response, attitude=model)
-            delay = loop_delay_s(s, v.session.lag_s, lockstep)
+            delay = loop_delay_s(s, self._fleet_lag_s(), lockstep)
             gains, note = self.gain_planner.gains(
                 v.cfg, v.session.autopilot, v.profile.weight_n, delay, response
             )
             self._log_gains(v, note)
             v.loop = OuterLoop(v.role, gains, v.loop.limits, v.profile.weight_n)
         return True
+
+    def _fleet_lag_s(self) -> float | None:
+        """The worst TIMESYNC loop lag of the fleet: one link delay for the gain rule, so that
+        vehicles alike get one gain set (their followers are stepped in one kernel call)."""
+        lags = [v.session.lag_s for v in self.vehicles if v.session.lag_s is not None]
+        return max(lags) if lags else None
 
     def _log_gains(self, v: FlightVehicle, note: str) -> None:
         """Each vehicle's gains, said once for the vehicles that share them."""
@@ -716,7 +722,11 @@ class Flight(FlightIO):
     def _watch_link(self, v: FlightVehicle, now: float, timeout: float) -> None:
         if v.kin is None or not math.isfinite(v.kin.t) or v.state == LANDED:
             return
-        age = now - v.kin.t
+        # The newest telemetry received, ticked on or not (a follower's tick may be waiting a
+        # few ms for the leader's of the same time): its age, on the fleet's clock.
+        p = v.session.telemetry.position
+        newest = self._mission_time(v, p.stamp_ms) if p is not None else v.kin.t
+        age = now - max(v.kin.t, newest)
         if v.state != LOST and age > timeout:
             v.state, v.lost_at_s = LOST, now
             self._event(v, f"lost: no telemetry for {age:.2f} s: no more setpoints")

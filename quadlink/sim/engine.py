@@ -60,6 +60,7 @@ class Control(NamedTuple):
     k: Array
     c: Array
     eps: Array
+    adapt: Array  # (3,) the ISMC's adaptive rate (1 in the paper): P steps by dt * adapt
     td_r: float
     kp_pos: Array
     kd_pos: Array
@@ -209,7 +210,7 @@ def outer_tick(tick: int, dt: float, c: Control, tb: Tables, s: State) -> None:
     hover = c.hover_thrust[nL:]
     if nq == nL:  # point-mass followers: the law's acceleration is the input
         if c.controller == RISE:
-            s.a_cmd[:, :] = ismc_step(s.p_hat, e, e_dot, dt, c.mu, c.k, c.c, c.eps, s.form_res)
+            s.a_cmd[:, :] = ismc_step(s.p_hat, e, e_dot, dt * c.adapt, c.mu, c.k, c.c, c.eps, s.form_res)
         else:
             s.a_cmd[:, :] = pd_step(e, e_dot, c.kp_form, c.kd_form)
         s.v_cmd[nL:] = s.a_cmd
@@ -222,7 +223,7 @@ def outer_tick(tick: int, dt: float, c: Control, tb: Tables, s: State) -> None:
             e_dot,
             yaw_f,
             hover,
-            dt,
+            dt * c.adapt,
             c.mu,
             c.k,
             c.c,

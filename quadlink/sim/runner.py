@@ -17,6 +17,8 @@ from numpy.typing import NDArray
 
 from quadlink.config import Scenario
 from quadlink.control.attitude import sampled_gain_ratio
+from quadlink.control.gain_rule import derive
+from quadlink.control.gains import GainSet
 from sitl_mock.disturbances import Loads
 from sitl_mock.dynamics import GRAVITY, Airframe, PlantParams, plant_params
 
@@ -159,8 +161,19 @@ class _Fleet:
         self.nL, self.nF, self.n = nL, nF, n
 
 
+def sim_gains(s: Scenario) -> GainSet:
+    """The gains the run flies: ``gains: auto`` derives them (``control.gain_rule``) for the
+    config's attitude response at this run's rate and no link delay (the engine has none);
+    with attitude.loop: autopilot and no model, PX4's. The engine's vehicles fly the paper's
+    attitude RISE whatever attitude.loop says (sitl_mock flies the autopilots' own)."""
+    if not s.gains_auto:
+        return s.gains
+    response = s.attitude.response("px4")
+    return derive(s.gains, response, 0.0, 1.0 / s.rates.outer_hz, s.airframe.mass_kg).gains
+
+
 def _control(s: Scenario, f: _Fleet) -> engine.Control:
-    g = s.gains
+    g = sim_gains(s)
     lim = s.limits
     return engine.Control(
         n_leaders=f.nL,
@@ -178,6 +191,7 @@ def _control(s: Scenario, f: _Fleet) -> engine.Control:
         k=g.formation.k,
         c=g.formation.c,
         eps=g.formation.eps,
+        adapt=g.formation.adapt,
         td_r=g.td_r,
         kp_pos=g.pd_position.kp,
         kd_pos=g.pd_position.kd,

@@ -11,7 +11,10 @@ name: formation
 duration_s: 100
 controller: rise
 followers_model: quadrotor
-gains: paper                # paper | real-link (ISMC mu, k x 0.7, for links with 10-50 ms)
+gains: paper                # paper | real-link (ISMC mu, k x 0.7, for links with 10-50 ms) | auto
+attitude: companion         # the paper's attitude RISE on every vehicle, at 2 kHz (the paper's
+                            # gains need it: DESIGN.md s6); configs/formation-autopilot.yaml flies
+                            # the same formation on PX4's own attitude controller
 
 rates:
   outer_hz: 50              # position RISE + ISMC, one SET_ATTITUDE_TARGET per vehicle per tick

@@ -141,6 +141,14 @@ def not_ready(v: FlightVehicle, need_home: bool = True) -> list[str]:
     return lacks
 
 
+def _grouped(waiting: list[tuple[FlightVehicle, list[str]]]) -> str:
+    """'leader, follower1: no HOME_POSITION; follower2: ...': vehicles that lack the same, once."""
+    by: dict[str, list[str]] = {}
+    for v, lacks in waiting:
+        by.setdefault(", ".join(lacks), []).append(v.name)
+    return "; ".join(f"{', '.join(names)}: {what}" for what, names in by.items())
+
+
 def wait_ready(io: FlightIO, timeout_s: float, need_home: bool = True) -> None:
     """Wait (up to timeout_s) until every vehicle's estimate is valid, saying what it waits for."""
     started = time.monotonic()
@@ -159,7 +167,7 @@ def wait_ready(io: FlightIO, timeout_s: float, need_home: bool = True) -> None:
                     v.session.request_message(mav.MAVLINK_MSG_ID_HOME_POSITION)
         if waiting and now >= next_report:
             next_report = now + READY_REPORT_S
-            what = "; ".join(f"{v.name}: {', '.join(lacks)}" for v, lacks in waiting)
+            what = _grouped(waiting)
             io.log(f"  waiting for the position estimates ({now - started:.0f} of {timeout_s:g} s): {what}")
         return not waiting
 

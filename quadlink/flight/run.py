@@ -326,8 +326,11 @@ class Flight(FlightIO):
         for v in self.vehicles:
             j = self._join(v)
             if j.duration_s > 0.0:
-                gap = float(np.linalg.norm(j.offset_enu_m))
-                self.log(f"  {v.name}: joins its place from {gap:.2f} m away in {j.duration_s:.1f} s")
+                gap, speed = float(np.linalg.norm(j.offset_enu_m)), float(np.linalg.norm(j.rate_enu_m_s))
+                self.log(
+                    f"  {v.name}: joins its place from {gap:.2f} m and {speed:.2f} m/s off it "
+                    f"in {j.duration_s:.1f} s"
+                )
 
     def _join(self, v: FlightVehicle) -> Join:
         if v is self.leader:

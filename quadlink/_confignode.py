@@ -3,14 +3,29 @@ problem is a ``QuadlinkError`` naming file, key path and what was expected."""
 
 from __future__ import annotations
 
-import contextlib
 import math
+import re
+import reprlib
 from collections.abc import Mapping
 from typing import Any
 
 from .errors import QuadlinkError
 
 Vec3 = tuple[float, float, float]
+
+# No config value means anything past this; bigger ones only overflow what is computed from
+# them (a position of 1e300 m squares to inf).
+MAGNITUDE = 1e9
+MAX_MESSAGE = 300  # characters of one error line, before the file name
+
+# What YAML 1.1 reads as text although it is plainly a number (no dot: 3e-7, 1e6). read_yaml
+# reads these as numbers already; a mapping built by other code may still carry them.
+_FLOAT_TEXT = re.compile(r"^[-+]?[0-9]+(?:\.[0-9]*)?[eE][-+]?[0-9]+$")
+
+# A repr that stops early: the value shown in a message may be huge or nested.
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxlist, _REPR.maxtuple, _REPR.maxdict = 2, 4, 4, 3
+_REPR.maxstring, _REPR.maxother, _REPR.maxlong = 40, 40, 40
 
 
 class Node:
@@ -30,6 +45,8 @@ class Node:
         return f"{self.path}.{name}" if self.path else name
 
     def fail(self, key: str, msg: str) -> None:
+        if len(msg) > MAX_MESSAGE:
+            msg = msg[: MAX_MESSAGE - 3] + "..."
         raise QuadlinkError(f"{self.source}: {key or '(top level)'}: {msg}")
 
     def has(self, name: str) -> bool:
@@ -51,6 +68,7 @@ class Node:
         default: float | None = None,
         *,
         minimum: float | None = None,
+        maximum: float | None = None,
         positive: bool = False,
         optional: bool = False,
     ) -> float:
@@ -59,22 +77,25 @@ class Node:
             return math.nan
         if value is None:
             self.fail(self.key(name), "required: expected a number")
-        if isinstance(value, str):
-            # YAML 1.1 reads 3e-7 (no dot) as text; take it as the number it plainly is.
-            with contextlib.suppress(ValueError):
-                value = float(value)
+        if isinstance(value, str) and _FLOAT_TEXT.match(value):
+            value = float(value)
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             self.fail(self.key(name), f"expected a finite number, got {show(value)}")
         if positive and not value > 0:
             self.fail(self.key(name), f"expected a number > 0, got {show(value)}")
         if minimum is not None and value < minimum:
-            self.fail(self.key(name), f"expected a number >= {minimum}, got {show(value)}")
+            self.fail(self.key(name), f"expected a number >= {minimum:g}, got {show(value)}")
+        top = MAGNITUDE if maximum is None else maximum
+        if value > top or value < -MAGNITUDE:
+            bound = f"<= {top:g}" if maximum is not None else f"of magnitude <= {MAGNITUDE:g}"
+            self.fail(self.key(name), f"expected a number {bound}, got {show(value)}")
         return float(value)
 
-    def integer(self, name: str, default: int, *, minimum: int = 0) -> int:
+    def integer(self, name: str, default: int, *, minimum: int = 0, maximum: int = 2**31 - 1) -> int:
         value = self.raw(name, default)
-        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-            self.fail(self.key(name), f"expected a whole number >= {minimum}, got {show(value)}")
+        if isinstance(value, bool) or not isinstance(value, int) or not minimum <= value <= maximum:
+            upper = f" and <= {maximum}" if maximum != 2**31 - 1 else ""
+            self.fail(self.key(name), f"expected a whole number >= {minimum}{upper}, got {show(value)}")
         return int(value)
 
     def boolean(self, name: str, default: bool) -> bool:
@@ -89,10 +110,13 @@ class Node:
             self.fail(self.key(name), f"expected one of {', '.join(options)}, got {show(value)}")
         return str(value)
 
-    def string(self, name: str, default: str | None = None) -> str:
+    def string(self, name: str, default: str | None = None, *, max_len: int = 200) -> str:
+        """Text that goes into file names, logs and one-line messages: printable, bounded."""
         value = self.raw(name, default)
-        if not isinstance(value, str) or not value:
-            self.fail(self.key(name), f"expected a non-empty string, got {show(value)}")
+        if not isinstance(value, str) or not value or not value.isprintable() or len(value) > max_len:
+            self.fail(
+                self.key(name), f"expected printable text of 1 to {max_len} characters, got {show(value)}"
+            )
         return str(value)
 
     def vector(
@@ -102,15 +126,21 @@ class Node:
         return vec3(value, self, self.key(name), positive=positive, minimum=minimum)
 
     def finish(self) -> None:
-        unknown = sorted(set(self.data) - self.used)
+        unknown = sorted((str(k) for k in self.data if k not in self.used), key=str)
         if unknown:
             known = ", ".join(sorted(self.used))
-            self.fail(self.key(str(unknown[0])), f"unknown key (known here: {known})")
+            self.fail(self.key(show_key(unknown[0])), f"unknown key (known here: {known})")
 
 
 def show(value: Any) -> str:
-    text = repr(value)
+    """A value for a message: at most about 60 characters, however large the value."""
+    text = _REPR.repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
+
+
+def show_key(name: str) -> str:
+    """A key as given, if it is a plain name; else quoted and cut (it goes into one line)."""
+    return name if name.isidentifier() and len(name) <= 40 else show(name)
 
 
 def vec3(value: Any, node: Node, key: str, *, positive: bool = False, minimum: float | None = None) -> Vec3:
@@ -124,5 +154,7 @@ def vec3(value: Any, node: Node, key: str, *, positive: bool = False, minimum: f
     if positive and not all(x > 0 for x in value):
         node.fail(key, f"expected 3 numbers > 0, got {show(value)}")
     if minimum is not None and not all(x >= minimum for x in value):
-        node.fail(key, f"expected 3 numbers >= {minimum}, got {show(value)}")
+        node.fail(key, f"expected 3 numbers >= {minimum:g}, got {show(value)}")
+    if not all(abs(x) <= MAGNITUDE for x in value):
+        node.fail(key, f"expected 3 numbers of magnitude <= {MAGNITUDE:g}, got {show(value)}")
     return (float(value[0]), float(value[1]), float(value[2]))

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from . import __version__
-from .errors import FlightError, QuadlinkError
+from .errors import FlightError, QuadlinkError, one_line
 
 EXIT_OK = 0
 EXIT_FAILED = 1  # the run itself failed (diverged, limits not met)
@@ -32,7 +32,7 @@ def _write_json(path: Path, doc: dict[str, Any]) -> None:
 def _run_sim(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from .config import load_scenario
+    from .config import load_scenario, with_duration
     from .control import JIT_ENABLED
     from .metrics import format_table, summary_rows
     from .plots import all_figures
@@ -54,7 +54,7 @@ def _run_sim(args: argparse.Namespace) -> int:
                 f"--duration: expected a finite number of seconds >= {shortest:g} (one outer tick), "
                 f"got {args.duration:g}"
             )
-        scenario = replace(scenario, duration_s=args.duration)
+        scenario = with_duration(scenario, args.duration)
     out = Path(args.out) if args.out else _default_out("sim")
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -107,15 +107,11 @@ def _run_sim(args: argparse.Namespace) -> int:
 
 
 def _load_flight_config(path: str, duration: float | None) -> Any:
-    from dataclasses import replace
-
-    from .config import check_flyable, load_scenario
+    from .config import check_flyable, load_scenario, with_duration
 
     scenario = load_scenario(path)
     if duration is not None:
-        if not (math.isfinite(duration) and duration > 0):
-            raise QuadlinkError(f"--duration: expected a number of seconds > 0, got {duration:g}")
-        scenario = replace(scenario, duration_s=duration)
+        scenario = with_duration(scenario, duration)
     check_flyable(scenario)
     sim = scenario.flight.sim
     if sim is not None and sim.faults:
@@ -335,10 +331,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args))
     except FlightError as exc:
-        print(f"quadlink: error: {exc}", file=sys.stderr)
+        print(f"quadlink: error: {one_line(exc)}", file=sys.stderr)
         return EXIT_FAILED
     except QuadlinkError as exc:
-        print(f"quadlink: error: {exc}", file=sys.stderr)
+        print(f"quadlink: error: {one_line(exc)}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("quadlink: interrupted", file=sys.stderr)

@@ -10,13 +10,13 @@ from __future__ import annotations
 
 import itertools
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
-import yaml
 from numpy.typing import NDArray
 
 from ._confignode import Node as _Node
@@ -31,9 +31,29 @@ from .errors import QuadlinkError
 from .flightconfig import MAX_STREAM_HZ, FlightConfig, read_flight, url_problem
 from .formation import Formation, RotatingPolygon, StaticOffsets, slot_positions
 from .trajectory import Circle, Figure8, Line, Trajectory, Waypoints
+from .yamlfile import read_yaml
 
 Vec3 = tuple[float, float, float]
 Array = NDArray[np.float64]
+
+# Bounds on what a file may ask for: each value that sets how much is computed or kept.
+MAX_DURATION_S = 86_400.0  # a day
+MAX_OUTER_HZ = 1_000.0  # DESIGN.md s6: the outer loops gain nothing above 1 kHz
+MAX_PLANT_HZ = 20_000.0  # ten times the rate the attitude RISE needs
+MAX_FOLLOWERS = 254  # with the leader, every MAVLink system id 1-255
+MAX_WAYPOINTS = 10_000
+MAX_EVENTS = 1_000  # disturbance pulses
+# What a run keeps in memory grows with vehicles x duration x rate: sim about 48 bytes per
+# vehicle and outer tick (the reference and slot tables) plus 256 per vehicle and record
+# (the states), fly about 500 per vehicle and tick (its tracks). A run that would keep more
+# than MAX_RUN_BYTES is refused before it starts (7 vehicles: sim at 1 kHz about 80 minutes,
+# fly at 50 Hz about 6 hours).
+MAX_RUN_BYTES = 4e9
+SIM_TICK_BYTES, SIM_RECORD_BYTES, FLY_TICK_BYTES = 48.0, 256.0, 500.0
+# A vehicle's name goes into the log's vehicle table, one 50-byte STATUSTEXT
+# ("ql vehicle 254 NAME follower sysid 255"): 16 characters is what always fits, and
+# replay splits that record on spaces.
+VEHICLE_NAME = re.compile(r"[A-Za-z0-9_.-]{1,16}")
 
 
 # ----------------------------------------------------------------------------- the objects
@@ -305,18 +325,17 @@ def _reference(node: _Node) -> Trajectory:
     else:
         pts = node.raw("points_enu_m")
         times = node.raw("times_s")
-        if not isinstance(pts, list) or len(pts) < 2:
+        if not isinstance(pts, list) or not 2 <= len(pts) <= MAX_WAYPOINTS:
             node.fail(
-                node.key("points_enu_m"), f"expected a list of at least 2 points [x, y, z], got {_show(pts)}"
+                node.key("points_enu_m"),
+                f"expected a list of 2 to {MAX_WAYPOINTS} points [x, y, z], got {_show(pts)}",
             )
         points = tuple(_vec3(p, node, f"{node.key('points_enu_m')}[{i}]") for i, p in enumerate(pts))
-        if (
-            not isinstance(times, list)
-            or len(times) != len(points)
-            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in times)
-        ):
+        if not isinstance(times, list) or len(times) != len(points) or not all(_time(x) for x in times):
             node.fail(
-                node.key("times_s"), f"expected {len(points)} numbers, one per point, got {_show(times)}"
+                node.key("times_s"),
+                f"expected {len(points)} times in [0, {MAX_DURATION_S:g}] s, one per point, "
+                f"got {_show(times)}",
             )
         if any(b <= a for a, b in itertools.pairwise(times)):
             node.fail(node.key("times_s"), f"expected strictly increasing times, got {_show(times)}")
@@ -325,20 +344,28 @@ def _reference(node: _Node) -> Trajectory:
     return ref
 
 
+def _time(x: Any) -> bool:
+    """Whether x is a time a mission can have [s]."""
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and 0.0 <= x <= MAX_DURATION_S
+
+
 def _formation(node: _Node) -> Formation:
     kind = node.choice("kind", "rotating_polygon", ("rotating_polygon", "static"))
     form: Formation
     if kind == "rotating_polygon":
         form = RotatingPolygon(
-            node.integer("count", 6, minimum=1),
+            node.integer("count", 6, minimum=1, maximum=MAX_FOLLOWERS),
             node.number("radius_m", 6.0, positive=True),
             node.number("rate_rad_s", 0.1),
             node.number("height_m", 0.0),
         )
     else:
         pts = node.raw("offsets_m")
-        if not isinstance(pts, list):
-            node.fail(node.key("offsets_m"), f"expected a list of offsets [x, y, z], got {_show(pts)}")
+        if not isinstance(pts, list) or not 1 <= len(pts) <= MAX_FOLLOWERS:
+            node.fail(
+                node.key("offsets_m"),
+                f"expected a list of 1 to {MAX_FOLLOWERS} offsets [x, y, z], got {_show(pts)}",
+            )
         form = StaticOffsets(
             tuple(_vec3(p, node, f"{node.key('offsets_m')}[{i}]") for i, p in enumerate(pts))
         )
@@ -386,10 +413,12 @@ def _disturbances(node: _Node, preset_override: str | None) -> DisturbanceConfig
     torque = node.child("leader_torque")
     pulse = node.child("follower_pulse")
     centers = pulse.raw("centers_s", [10.0, 60.0])
-    if not isinstance(centers, list) or not all(
-        isinstance(x, (int, float)) and not isinstance(x, bool) for x in centers
-    ):
-        pulse.fail(pulse.key("centers_s"), f"expected a list of times in seconds, got {_show(centers)}")
+    if not isinstance(centers, list) or len(centers) > MAX_EVENTS or not all(_time(x) for x in centers):
+        pulse.fail(
+            pulse.key("centers_s"),
+            f"expected a list of at most {MAX_EVENTS} times in [0, {MAX_DURATION_S:g}] s, "
+            f"got {_show(centers)}",
+        )
     cfg = DisturbanceConfig(
         preset=preset_name,
         step_enabled=step.boolean("enabled", True),
@@ -417,14 +446,16 @@ def _disturbances(node: _Node, preset_override: str | None) -> DisturbanceConfig
 
 def _rates(node: _Node, outer_override: float | None) -> Rates:
     rates = Rates(
-        outer_hz=node.number("outer_hz", 50.0, positive=True),
-        attitude_hz=node.number("attitude_hz", 1000.0, positive=True),
-        plant_hz=node.number("plant_hz", 1000.0, positive=True),
+        outer_hz=node.number("outer_hz", 50.0, positive=True, maximum=MAX_OUTER_HZ),
+        attitude_hz=node.number("attitude_hz", 1000.0, positive=True, maximum=MAX_PLANT_HZ),
+        plant_hz=node.number("plant_hz", 1000.0, positive=True, maximum=MAX_PLANT_HZ),
     )
     node.finish()
     if outer_override is not None:
-        if not (math.isfinite(outer_override) and outer_override > 0):
-            raise QuadlinkError(f"--rate: expected a rate > 0 Hz, got {outer_override:g}")
+        if not (math.isfinite(outer_override) and 0 < outer_override <= MAX_OUTER_HZ):
+            raise QuadlinkError(
+                f"--rate: expected a rate in (0, {MAX_OUTER_HZ:g}] Hz, got {outer_override:g}"
+            )
         rates = Rates(outer_override, rates.attitude_hz, rates.plant_hz)
     for name, hz in (("outer_hz", rates.outer_hz), ("attitude_hz", rates.attitude_hz)):
         ratio = rates.plant_hz / hz
@@ -533,8 +564,8 @@ def _vehicles(root: _Node, formation: Formation, reference: Trajectory) -> tuple
         fleet = [VehicleConfig("leader", "leader", leader_spawn)]
         fleet += [VehicleConfig(f"follower{i + 1}", "follower", p) for i, p in enumerate(slots)]
         return tuple(fleet)
-    if not isinstance(raw, list) or not raw:
-        root.fail("vehicles", f"expected a list of vehicles, got {_show(raw)}")
+    if not isinstance(raw, list) or not 1 <= len(raw) <= MAX_FOLLOWERS + 1:
+        root.fail("vehicles", f"expected a list of 1 to {MAX_FOLLOWERS + 1} vehicles, got {_show(raw)}")
     for i, v in enumerate(raw):
         if not isinstance(v, Mapping):
             root.fail(f"vehicles[{i}]", f"expected a mapping with name, role, spawn_enu_m, got {_show(v)}")
@@ -552,21 +583,33 @@ def _vehicles(root: _Node, formation: Formation, reference: Trajectory) -> tuple
     free_slots = iter(slots)
     for i, item in enumerate(raw):
         node = _Node(item, root.source, f"vehicles[{i}]")
-        name = node.string("name", f"vehicle{i}")
+        name = node.raw("name", f"vehicle{i}")
+        if not isinstance(name, str) or not VEHICLE_NAME.fullmatch(name):
+            node.fail(
+                node.key("name"),
+                f"expected 1 to 16 of the characters A-Z a-z 0-9 _ . - (the name goes into the log's "
+                f"vehicle table), got {_show(name)}",
+            )
         role = node.choice("role", "follower", ("leader", "follower"))
         default = leader_spawn if role == "leader" else next(free_slots)
         vehicles.append(_vehicle(node, name, role, node.vector("spawn_enu_m", default)))
         node.finish()
-    names = [v.name for v in vehicles]
-    if len(set(names)) != len(names):
-        root.fail("vehicles", f"expected unique names, got {names}")
+    first: dict[str, int] = {}
+    for i, v in enumerate(vehicles):
+        if v.name in first:
+            root.fail(
+                f"vehicles[{i}].name",
+                f"expected a name no other vehicle has, got {v.name!r} (also vehicles[{first[v.name]}])",
+            )
+        first[v.name] = i
     return tuple(vehicles)
 
 
 def _vehicle(node: _Node, name: str, role: str, spawn: Vec3) -> VehicleConfig:
     url = node.raw("url")
     if url is not None:
-        problem = url_problem(url) if isinstance(url, str) else "expected a pymavlink URL"
+        text = isinstance(url, str) and url.isprintable() and len(url) <= 200
+        problem = url_problem(url) if text else "expected a pymavlink URL"
         if problem:
             node.fail(node.key("url"), f"{problem}, got {_show(url)}")
     hover = node.raw("hover_throttle", "param")
@@ -591,6 +634,72 @@ def _vehicle(node: _Node, name: str, role: str, spawn: Vec3) -> VehicleConfig:
     )
 
 
+def _sim_bytes_per_s(rates: Rates, record_hz: float, n_vehicles: int) -> float:
+    # at least 10 Hz: the pre-flight check samples the mission at 10 Hz
+    ticks = max(rates.outer_hz, 10.0) * SIM_TICK_BYTES
+    return n_vehicles * (ticks + min(record_hz, rates.outer_hz) * SIM_RECORD_BYTES)
+
+
+def check_size(source: str, key: str, duration_s: float, bytes_per_s: float, what: str = "the run") -> None:
+    """Refuse a run that would keep more than MAX_RUN_BYTES in memory (key: what to name in
+    the message, ``duration_s`` or a command-line option)."""
+    if duration_s * bytes_per_s > MAX_RUN_BYTES:
+        raise QuadlinkError(
+            f"{source}: {key}: expected at most {MAX_RUN_BYTES / bytes_per_s:.0f} s for these vehicles and "
+            f"rates ({what} would keep about {duration_s * bytes_per_s / 1e9:.1f} GB in memory, at most "
+            f"{MAX_RUN_BYTES / 1e9:g} GB), got {duration_s:g}"
+        )
+
+
+def with_duration(s: Scenario, duration_s: float, option: str = "--duration") -> Scenario:
+    """The scenario with its duration replaced by a command-line value, checked as the
+    file's would be."""
+    from dataclasses import replace
+
+    if not (math.isfinite(duration_s) and 0.0 < duration_s <= MAX_DURATION_S):
+        raise QuadlinkError(f"{option}: expected seconds in (0, {MAX_DURATION_S:g}], got {duration_s:g}")
+    check_size(s.source, option, duration_s, _sim_bytes_per_s(s.rates, s.record_hz, len(s.vehicles)))
+    return replace(s, duration_s=duration_s)
+
+
+def _link_key(url: str) -> tuple[str, str, str]:
+    """What two vehicles' links would share: a UDP port listened on (whatever the address:
+    0.0.0.0 takes them all), a remote endpoint, or a device."""
+    if url.startswith(("/dev/", "COM")) or url.startswith("serial:"):
+        return ("device", "", url.removeprefix("serial:").split(",")[0])
+    scheme, rest = url.split(":", 1)
+    host, _, port = rest.rpartition(":")
+    if scheme in ("udpin", "udp", "tcpin"):
+        return (f"{scheme.removesuffix('in')} port", "", port)
+    host = "127.0.0.1" if host in ("localhost", "0.0.0.0") else host
+    return (scheme, host, port)
+
+
+def _check_links(s: Scenario) -> None:
+    """One link per vehicle: ``quadlink fly`` opens each vehicle's link itself, so two on one
+    port would leave the second without traffic ("no HEARTBEAT")."""
+    seen: dict[tuple[str, str, str], int] = {}
+    for i, v in enumerate(s.vehicles):
+        if v.url is None:
+            continue
+        key = _link_key(v.url)
+        if key in seen:
+            j = seen[key]
+            other = s.vehicles[j]
+            shared = v.sysid is not None and other.sysid is not None and v.sysid != other.sysid
+            why = (
+                "several autopilots on one shared link (distinct sysid) are not supported by quadlink fly "
+                "yet: give each vehicle its own link (e.g. one output of a MAVLink router each)"
+                if shared
+                else "expected each vehicle on its own link"
+            )
+            raise QuadlinkError(
+                f"{s.source}: vehicles[{i}].url: {v.url!r} is the link of vehicles[{j}] "
+                f"({other.url!r}): {why}"
+            )
+        seen[key] = i
+
+
 def check_flyable(s: Scenario) -> None:
     """What ``quadlink fly`` needs beyond what ``quadlink sim`` does; raises QuadlinkError."""
     src = s.source
@@ -608,7 +717,10 @@ def check_flyable(s: Scenario) -> None:
         raise QuadlinkError(
             f"{src}: flight.telemetry_hz: expected at least rates.outer_hz ({s.rates.outer_hz:g}), got {hz:g}"
         )
+    fly_bytes_per_s = len(s.vehicles) * hz * FLY_TICK_BYTES
+    check_size(src, "duration_s", s.duration_s, fly_bytes_per_s, "the flight")
     sim = s.flight.sim
+    _check_links(s)
     for i, v in enumerate(s.vehicles):
         if sim is None and v.url is None:
             raise QuadlinkError(f"{src}: vehicles[{i}].url: required (a pymavlink URL) unless sim: embedded")
@@ -647,16 +759,7 @@ def load_scenario(
 ) -> Scenario:
     """Read and validate a scenario file; keyword arguments override what it says."""
     source = str(path)
-    try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as exc:
-        raise QuadlinkError(f"{source}: cannot read the config: {exc.strerror or exc}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}: " if mark is not None else ""
-        raise QuadlinkError(f"{source}: {where}not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    data = read_yaml(path, "config")
     return scenario_from_dict(
         data, source, controller=controller, disturbance=disturbance, followers=followers, outer_hz=outer_hz
     )
@@ -666,12 +769,7 @@ def load_gains(path: str | Path) -> tuple[GainSet, str]:
     """The ``gains`` key of a YAML file (a what-if's gains file, or a whole config whose gains
     are wanted): a profile name or a mapping, as in a config. Returns (gains, profile label)."""
     source = str(path)
-    try:
-        data = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise QuadlinkError(f"{source}: cannot read the gains file: {exc.strerror or exc}") from None
-    except yaml.YAMLError as exc:
-        raise QuadlinkError(f"{source}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    data = read_yaml(path, "gains file")
     root = _Node(data, source, "")
     if not isinstance(data, dict) or "gains" not in data:
         root.fail("gains", "expected a 'gains' key: a profile name (paper, real-link) or a mapping")
@@ -688,8 +786,8 @@ def scenario_from_dict(
     outer_hz: float | None = None,
 ) -> Scenario:
     root = _Node(data, source, "")
-    name = root.string("name", Path(source).stem)
-    duration = root.number("duration_s", 100.0, positive=True)
+    name = root.string("name", Path(source).stem[:64] or "scenario", max_len=64)
+    duration = root.number("duration_s", 100.0, positive=True, maximum=MAX_DURATION_S)
     ctl = root.choice("controller", "rise", ("rise", "pd"))
     fol = root.choice("followers_model", "point-mass", ("point-mass", "quadrotor"))
     gains, profile = _gains(root)
@@ -701,8 +799,9 @@ def scenario_from_dict(
     vehicles = _vehicles(root, formation, reference)
     dist = _disturbances(root.child("disturbances"), disturbance)
     out = root.child("output")
-    record_hz = out.number("record_hz", 200.0, positive=True)
+    record_hz = out.number("record_hz", 200.0, positive=True, maximum=MAX_PLANT_HZ)
     out.finish()
+    check_size(source, "duration_s", duration, _sim_bytes_per_s(rates, record_hz, len(vehicles)))
     m = root.child("metrics")
     metrics = MetricsConfig(
         settle_threshold_m=m.number("settle_threshold_m", 0.01, positive=True),

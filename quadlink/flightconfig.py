@@ -19,9 +19,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ._confignode import Node
+from ._confignode import Node, show
 
 MAX_STREAM_HZ = 250.0  # the fastest telemetry PX4, ArduPilot and sitl_mock stream on request
+MAX_WAIT_S = 3600.0  # any timeout or hold: longer is a typo, and a wait that long looks like a hang
 
 
 _PREFIXES = ("udpin:", "udpout:", "udp:", "tcp:", "tcpin:", "serial:")
@@ -88,17 +89,17 @@ def read_flight(root: Node) -> FlightConfig:
     """Read the fly-only sections of a config (see the module's docstring)."""
     f = root.child("flight")
     start = f.choice("start", "ground", ("ground", "takeoff"))
-    takeoff_alt = f.number("takeoff_altitude_m", 2.5, positive=True)
+    takeoff_alt = f.number("takeoff_altitude_m", 2.5, positive=True, maximum=1000.0)
     prediction = f.boolean("prediction", True)
     telemetry_hz = f.number("telemetry_hz", None, optional=True, positive=True)
     if telemetry_hz == telemetry_hz and telemetry_hz > MAX_STREAM_HZ:
         f.fail(f.key("telemetry_hz"), f"expected at most {MAX_STREAM_HZ:g} Hz, got {telemetry_hz:g}")
-    timesync_hz = f.number("timesync_hz", 5.0, positive=True)
-    yaw_rate = f.number("yaw_rate_deg_s", 15.0, positive=True)
+    timesync_hz = f.number("timesync_hz", 5.0, positive=True, maximum=MAX_STREAM_HZ)
+    yaw_rate = f.number("yaw_rate_deg_s", 15.0, positive=True, maximum=3600.0)
     j = f.child("join")
     join = (
-        j.number("speed_m_s", 1.0, positive=True),
-        j.number("accel_m_s2", 0.5, positive=True),
+        j.number("speed_m_s", 1.0, positive=True, maximum=100.0),
+        j.number("accel_m_s2", 0.5, positive=True, maximum=100.0),
         j.number("min_m", 0.1, minimum=0.0),
     )
     j.finish()
@@ -112,26 +113,26 @@ def read_flight(root: Node) -> FlightConfig:
         lon = o.number("lon_deg")
         if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
             o.fail(o.path, f"expected latitude in [-90, 90] and longitude in [-180, 180], got {lat}, {lon}")
-        origin = (lat, lon, o.number("alt_m", 0.0))
+        origin = (lat, lon, o.number("alt_m", 0.0, minimum=-12_000.0, maximum=100_000.0))
         o.finish()
     w.finish()
     t = root.child("timeouts")
     timeouts = (
-        t.number("connect_s", 15.0, positive=True),
-        t.number("telemetry_s", 0.5, positive=True),
-        t.number("preflight_s", 30.0, positive=True),
-        t.number("disarm_s", 120.0, positive=True),
+        t.number("connect_s", 15.0, positive=True, maximum=MAX_WAIT_S),
+        t.number("telemetry_s", 0.5, positive=True, maximum=MAX_WAIT_S),
+        t.number("preflight_s", 30.0, positive=True, maximum=MAX_WAIT_S),
+        t.number("disarm_s", 120.0, positive=True, maximum=MAX_WAIT_S),
     )
     t.finish()
     fs = root.child("failsafe")
     leader_lost = fs.choice("leader_lost", "hold_then_land", ("hold_then_land", "hold", "land"))
-    hold_s = fs.number("hold_s", 5.0, minimum=0.0)
-    battery = fs.number("battery_min_pct", 20.0, minimum=0.0)
+    hold_s = fs.number("hold_s", 5.0, minimum=0.0, maximum=MAX_WAIT_S)
+    battery = fs.number("battery_min_pct", 20.0, minimum=0.0, maximum=100.0)
     fs.finish()
     lg = root.child("logging")
     log_dir = lg.string("dir", "runs")
     signals = lg.boolean("signals", True)
-    status_hz = lg.number("status_hz", 4.0, minimum=0.0)
+    status_hz = lg.number("status_hz", 4.0, minimum=0.0, maximum=100.0)
     lg.finish()
     return FlightConfig(
         start=start,
@@ -167,25 +168,27 @@ def _sim(root: Node) -> SimConfig | None:
     value = root.raw("sim", "none")
     if isinstance(value, str):
         if value not in ("embedded", "none"):
-            root.fail("sim", f"expected embedded, none or a mapping with mode: embedded, got {value!r}")
+            root.fail("sim", f"expected embedded, none or a mapping with mode: embedded, got {show(value)}")
         return SimConfig() if value == "embedded" else None
     s = root.child("sim")
     mode = s.choice("mode", "embedded", ("embedded", "none"))
     cfg = SimConfig(
         personality=s.choice("personality", "px4", ("px4", "ardupilot")),
         lockstep=s.boolean("lockstep", True),
-        speedup=s.number("speedup", 10.0, positive=True),
+        speedup=s.number("speedup", 10.0, positive=True, maximum=1000.0),
         faults=s.raw("faults", "") or "",
-        seed=s.integer("seed", 1),
+        seed=s.integer("seed", 1, maximum=2**32 - 1),
         companion=s.choice("companion", "rise", ("rise", "stock")),
-        lockstep_timeout_s=s.number("lockstep_timeout_s", 3.0, positive=True),
-        noise_position_m=s.number("noise_position_m", 0.0, minimum=0.0),
-        noise_attitude_rad=s.number("noise_attitude_rad", 0.0, minimum=0.0),
+        lockstep_timeout_s=s.number("lockstep_timeout_s", 3.0, positive=True, maximum=MAX_WAIT_S),
+        noise_position_m=s.number("noise_position_m", 0.0, minimum=0.0, maximum=100.0),
+        noise_attitude_rad=s.number("noise_attitude_rad", 0.0, minimum=0.0, maximum=3.2),
         onboard_log=s.boolean("onboard_log", False),
-        ready_after_s=s.number("ready_after_s", 0.0, minimum=0.0),
+        ready_after_s=s.number("ready_after_s", 0.0, minimum=0.0, maximum=MAX_WAIT_S),
         heading_deg=_optional(s.number("heading_deg", None, optional=True)),
     )
-    if not isinstance(cfg.faults, str):
-        s.fail(s.key("faults"), f"expected a fault spec such as 'loss=0.1,delay=0.02', got {cfg.faults!r}")
+    if not isinstance(cfg.faults, str) or len(cfg.faults) > 1000 or not cfg.faults.isprintable():
+        s.fail(
+            s.key("faults"), f"expected a fault spec such as 'loss=0.1,delay=0.02', got {show(cfg.faults)}"
+        )
     s.finish()
     return cfg if mode == "embedded" else None

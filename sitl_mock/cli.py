@@ -7,7 +7,7 @@ import signal
 import sys
 from typing import Any
 
-from quadlink.errors import QuadlinkError
+from quadlink.errors import QuadlinkError, one_line
 
 from .faults import FaultSpecError, parse_spec
 
@@ -161,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
 
         fleet = Fleet(cfg)
     except QuadlinkError as exc:
-        print(f"sitl-mock: error: {exc}", file=sys.stderr)
+        print(f"sitl-mock: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except OSError as exc:
         print(f"sitl-mock: error: cannot open the vehicles' ports: {exc.strerror or exc}", file=sys.stderr)

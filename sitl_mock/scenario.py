@@ -30,9 +30,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from quadlink.errors import QuadlinkError
+from quadlink.yamlfile import read_yaml
 
 from .disturbances import Loads
 from .dynamics import Airframe
@@ -72,6 +72,8 @@ _AIRFRAME = {
 
 
 def _fail(source: str, key: str, msg: str) -> None:
+    if len(msg) > 300:  # a value shown whole can be as long as the file
+        msg = msg[:297] + "..."
     raise QuadlinkError(f"{source}: {key}: {msg}")
 
 
@@ -92,17 +94,13 @@ def _axes(source: str, d: dict[str, Any], key: str, default: str, path: str) -> 
 def load(path: str | Path, n: int | None) -> dict[str, Any]:
     """Read a scenario into FleetConfig keyword arguments (plus ``n``)."""
     source = str(path)
-    try:
-        data = yaml.safe_load(Path(path).read_text(encoding="utf-8")) or {}
-    except OSError as exc:
-        raise QuadlinkError(f"{source}: cannot read the scenario: {exc.strerror or exc}") from None
-    except yaml.YAMLError as exc:
-        raise QuadlinkError(f"{source}: not valid YAML ({getattr(exc, 'problem', exc)})") from None
+    data = read_yaml(path, "scenario") or {}
     if not isinstance(data, dict):
         _fail(source, "(top level)", "expected a mapping")
     for key in data:
         if key not in _KEYS:
-            _fail(source, str(key), f"unknown key (known: {', '.join(sorted(_KEYS))})")
+            _fail(source, str(key)[:40], f"unknown key (known: {', '.join(sorted(_KEYS))})")
+    _check_bounds(source, data)
     out: dict[str, Any] = {}
     spawn, yaw = _spawn(source, data, n)
     out["n"], out["spawn_enu"], out["yaw_enu"] = len(spawn), spawn, yaw
@@ -209,3 +207,116 @@ def _loads(source: str, d: dict[str, Any], n: int) -> Loads:
         * _axes(source, d, "pulse_axes", "xy", p),
         wind=np.tile(np.array([float(c) for c in wind]), (n, 1)),
     )
+
+
+# What a scenario may ask for. The fleet's size sets its memory and CPU; the rest are sanity
+# bounds that keep the arithmetic finite (the CLI bounds --vehicles the same way).
+MAX_VEHICLES = 1000
+MAX_PHYSICS_HZ = 20_000.0
+MAX_EVENTS = 1_000
+MAX_COORD_M = 1e6
+_SUBKEYS = {
+    "home": {"lat_deg", "lon_deg", "alt_m"},
+    "noise": {"position_m", "attitude_rad"},
+    "disturbances": {
+        "step_n", "step_time_s", "step_axes", "torque_nm", "torque_phase_s", "torque_axes",
+        "pulse_m_s2", "pulse_centers_s", "pulse_width_s", "pulse_axes", "wind_enu_m_s", "start",
+    },
+}  # fmt: skip
+
+
+def _short(value: Any) -> str:
+    text = repr(value) if not isinstance(value, (list, dict)) else f"a {type(value).__name__}"
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _finite(value: Any, low: float, high: float) -> bool:
+    return (
+        isinstance(value, (int, float))
+        and not isinstance(value, bool)
+        and math.isfinite(value)
+        and low <= value <= high
+    )
+
+
+def _check_mapping(source: str, data: dict[str, Any], key: str) -> dict[str, Any]:
+    d = data.get(key)
+    if d is None:
+        return {}
+    if not isinstance(d, dict):
+        _fail(source, key, f"expected a mapping, got {_short(d)}")
+    for sub in d:
+        if key in _SUBKEYS and sub not in _SUBKEYS[key]:
+            _fail(
+                source, f"{key}.{str(sub)[:40]}", f"unknown key (known: {', '.join(sorted(_SUBKEYS[key]))})"
+            )
+    return d  # type: ignore[no-any-return]
+
+
+def _check_range(source: str, d: dict[str, Any], key: str, low: float, high: float, path: str = "") -> None:
+    if key in d and not _finite(d[key], low, high):
+        _fail(source, f"{path}{key}", f"expected a number in [{low:g}, {high:g}], got {_short(d[key])}")
+
+
+def _check_vector(
+    source: str, value: Any, key: str, low: float = -MAX_COORD_M, high: float = MAX_COORD_M
+) -> None:
+    if not (isinstance(value, list) and len(value) == 3 and all(_finite(c, low, high) for c in value)):
+        _fail(source, key, f"expected [x, y, z], 3 numbers in [{low:g}, {high:g}], got {_short(value)}")
+
+
+def _check_bounds(source: str, data: dict[str, Any]) -> None:
+    """Refuse what the readers below would take but the fleet cannot use: sizes that set
+    memory, non-finite or absurd numbers, unknown keys in the small mappings."""
+    fleet = data.get("fleet", "paper")
+    if fleet != "paper" and not (_finite(fleet, 1, MAX_VEHICLES) and isinstance(fleet, int)):
+        _fail(source, "fleet", f"expected paper or a vehicle count 1-{MAX_VEHICLES}, got {_short(fleet)}")
+    if "vehicles" in data:
+        rows = data["vehicles"]
+        if not isinstance(rows, list) or not 1 <= len(rows) <= MAX_VEHICLES:
+            _fail(source, "vehicles", f"expected a list of 1 to {MAX_VEHICLES} {{spawn_enu_m, yaw_deg}}")
+        for i, v in enumerate(rows):
+            if not isinstance(v, dict) or set(v) - {"spawn_enu_m", "yaw_deg"}:
+                _fail(
+                    source, f"vehicles[{i}]", f"expected a mapping {{spawn_enu_m, yaw_deg}}, got {_short(v)}"
+                )
+            _check_vector(source, v.get("spawn_enu_m"), f"vehicles[{i}].spawn_enu_m")
+            _check_range(source, v, "yaw_deg", -3600.0, 3600.0, f"vehicles[{i}].")
+    home = _check_mapping(source, data, "home")
+    _check_range(source, home, "lat_deg", -90.0, 90.0, "home.")
+    _check_range(source, home, "lon_deg", -180.0, 180.0, "home.")
+    _check_range(source, home, "alt_m", -12_000.0, 100_000.0, "home.")
+    _check_range(source, data, "physics_hz", 250.0, MAX_PHYSICS_HZ)
+    _check_range(source, data, "td_r", 1e-6, 1e6)
+    if "seed" in data and not (isinstance(data["seed"], int) and _finite(data["seed"], 0, 2**32 - 1)):
+        _fail(source, "seed", f"expected a whole number 0 to {2**32 - 1}, got {_short(data['seed'])}")
+    noise = _check_mapping(source, data, "noise")
+    _check_range(source, noise, "position_m", 0.0, 100.0, "noise.")
+    _check_range(source, noise, "attitude_rad", 0.0, 3.2, "noise.")
+    if "faults" in data and not (isinstance(data["faults"], str) and len(data["faults"]) <= 1000):
+        _fail(
+            source,
+            "faults",
+            f"expected a fault spec such as 'loss=0.1,delay=0.02', got {_short(data['faults'])}",
+        )
+    d = _check_mapping(source, data, "disturbances")
+    for key in ("step_n", "torque_nm", "pulse_m_s2", "step_time_s", "torque_phase_s"):
+        _check_range(source, d, key, -1e6, 1e6, "disturbances.")
+    _check_range(source, d, "pulse_width_s", 1e-6, 1e6, "disturbances.")
+    centers = d.get("pulse_centers_s", [])
+    if not (
+        isinstance(centers, list) and len(centers) <= MAX_EVENTS and all(_finite(c, 0, 1e9) for c in centers)
+    ):
+        _fail(
+            source,
+            "disturbances.pulse_centers_s",
+            f"expected at most {MAX_EVENTS} times >= 0 s, got {_short(centers)}",
+        )
+    if "wind_enu_m_s" in d:
+        _check_vector(source, d["wind_enu_m_s"], "disturbances.wind_enu_m_s", -100.0, 100.0)
+    airframe = _check_mapping(source, data, "airframe")
+    for key, value in airframe.items():
+        if isinstance(value, list):
+            _check_vector(source, value, f"airframe.{key}", 0.0, 1e6)
+        elif not isinstance(value, bool):
+            _check_range(source, airframe, key, 0.0, 1e6, "airframe.")

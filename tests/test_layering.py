@@ -50,7 +50,9 @@ def test_sitl_mock_uses_only_quadlink_control() -> None:
         bad = [
             n
             for n in names
-            if n.startswith("quadlink") and not n.startswith(("quadlink.control", "quadlink.errors"))
+            # quadlink.yamlfile: the project's one YAML reader (bounded: sizes, aliases, keys)
+            if n.startswith("quadlink")
+            and not n.startswith(("quadlink.control", "quadlink.errors", "quadlink.yamlfile"))
         ]
         assert not bad, f"{mod} imports {bad}"
 

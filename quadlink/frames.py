@@ -16,7 +16,11 @@ from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
 
-EARTH_RADIUS_M = 6378137.0  # WGS-84 equatorial radius
+# The WGS-84 ellipsoid (NIMA TR8350.2): what GPS positions, HOME_POSITION and
+# GLOBAL_POSITION_INT are given on.
+WGS84_A_M = 6378137.0  # equatorial radius
+WGS84_F = 1.0 / 298.257223563  # flattening
+WGS84_E2 = WGS84_F * (2.0 - WGS84_F)  # first eccentricity squared
 
 
 def wrap_pi(a: float) -> float:
@@ -127,20 +131,46 @@ def body_rates_frd_to_euler_rates_enu_flu(roll: float, pitch: float, rates_frd: 
     return np.array([p + sr * tp * q + cr * tp * r, cr * q - sr * r, (sr * q + cr * r) / cp])
 
 
+def geodetic_to_ecef(lat_deg: float, lon_deg: float, alt_m: float) -> Array:
+    """Earth-centred, earth-fixed position [m] of a WGS-84 point (height above the ellipsoid)."""
+    lat, lon = math.radians(lat_deg), math.radians(lon_deg)
+    sin_lat, cos_lat = math.sin(lat), math.cos(lat)
+    n = WGS84_A_M / math.sqrt(1.0 - WGS84_E2 * sin_lat * sin_lat)  # prime-vertical radius
+    return np.array(
+        [
+            (n + alt_m) * cos_lat * math.cos(lon),
+            (n + alt_m) * cos_lat * math.sin(lon),
+            (n * (1.0 - WGS84_E2) + alt_m) * sin_lat,
+        ]
+    )
+
+
+def ecef_to_enu(d_ecef: Array, lat0_deg: float, lon0_deg: float) -> Array:
+    """An ECEF vector (3,) [m] in the local east-north-up axes at (lat0, lon0)."""
+    lat, lon = math.radians(lat0_deg), math.radians(lon0_deg)
+    sl, cl, so, co = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
+    dx, dy, dz = (float(c) for c in d_ecef)
+    return np.array(
+        [
+            -so * dx + co * dy,
+            -sl * co * dx - sl * so * dy + cl * dz,
+            cl * co * dx + cl * so * dy + sl * dz,
+        ]
+    )
+
+
 def geodetic_to_enu(
     lat_deg: float, lon_deg: float, alt_m: float, origin: tuple[float, float, float]
 ) -> Array:
-    """ENU position [m] of a WGS-84 point relative to origin (lat_deg, lon_deg, alt_m).
-
-    Local tangent plane on a sphere of the equatorial radius: exact to millimetres over the
-    few hundred metres a formation spans, which is all it is used for.
-    """
+    """ENU position [m] of a WGS-84 point relative to origin (lat_deg, lon_deg, alt_m): exact
+    (through ECEF, the tangent plane at the origin), not a flat-earth approximation, which a
+    sphere makes 2 cm wrong over 12 m and 1.2 m over 1 km. Heights are taken as the
+    ellipsoid's: MAVLink's AMSL altitudes differ from them by the geoid height, which moves
+    all of a formation alike (its slope, at most a few centimetres per kilometre, is the
+    error left)."""
     lat0, lon0, alt0 = origin
-    d_lat = math.radians(lat_deg - lat0)
-    d_lon = wrap_pi(math.radians(lon_deg - lon0))
-    north = d_lat * EARTH_RADIUS_M
-    east = d_lon * EARTH_RADIUS_M * math.cos(math.radians((lat_deg + lat0) / 2.0))
-    return np.array([east, north, alt_m - alt0])
+    d = geodetic_to_ecef(lat_deg, lon_deg, alt_m) - geodetic_to_ecef(lat0, lon0, alt0)
+    return ecef_to_enu(d, lat0, lon0)
 
 
 def euler_of_quats(q: Array) -> Array:
@@ -174,9 +204,12 @@ def body_rates_frd_to_flu(rates_frd: Array) -> Array:
 
 
 __all__ = [
-    "EARTH_RADIUS_M",
+    "WGS84_A_M",
+    "WGS84_E2",
+    "WGS84_F",
     "body_rates_frd_to_euler_rates_enu_flu",
     "body_rates_frd_to_flu",
+    "ecef_to_enu",
     "enu_to_ned",
     "euler_enu_flu_of_q_ned_frd",
     "euler_enu_flu_to_ned_frd",
@@ -187,6 +220,7 @@ __all__ = [
     "eulers_ned_frd_to_enu_flu",
     "flu_to_frd",
     "frd_to_flu",
+    "geodetic_to_ecef",
     "geodetic_to_enu",
     "ned_to_enu",
     "ned_xyz_to_enu",

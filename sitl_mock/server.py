@@ -38,6 +38,7 @@ from .autopilot import (
 from .disturbances import Loads
 from .dynamics import GRAVITY, Airframe, plant_params
 from .faults import NONE, Faults, FaultyPipe
+from .geodesy import wire_position
 from .links import TcpServerLink, UdpLink
 from .onboardlog import OnboardLogs
 from .vehicle import (
@@ -55,7 +56,6 @@ from .vehicle import (
     new_state,
 )
 
-EARTH_RADIUS = 6378137.0
 LAND_SPEED_HIGH = 1.5  # m/s above LAND_ALT
 LAND_SPEED = 0.7  # m/s below it
 LAND_ALT = 5.0  # m
@@ -892,11 +892,8 @@ class Fleet:
         )
 
     def geodetic(self, pos_enu: np.ndarray) -> tuple[int, int, float]:
-        """(lat 1e7 deg, lon 1e7 deg, alt m AMSL) of a world-ENU point, flat earth at home."""
-        lat0 = math.radians(self.cfg.home_lat_deg)
-        lat = self.cfg.home_lat_deg + math.degrees(float(pos_enu[1]) / EARTH_RADIUS)
-        lon = self.cfg.home_lon_deg + math.degrees(float(pos_enu[0]) / (EARTH_RADIUS * math.cos(lat0)))
-        return round(lat * 1e7), round(lon * 1e7), self.cfg.home_alt_m + float(pos_enu[2])
+        """(lat 1e7 deg, lon 1e7 deg, alt m) of a world-ENU point, on WGS-84 (sitl_mock.geodesy)."""
+        return wire_position(pos_enu, (self.cfg.home_lat_deg, self.cfg.home_lon_deg, self.cfg.home_alt_m))
 
 
 def _clamp(value: float, bits: int) -> int:

@@ -70,8 +70,9 @@ def test_body_rates_to_euler_rates() -> None:
 
 
 def test_geodetic_to_enu() -> None:
+    """A small offset on WGS-84 (the sphere this used to be gave 1.11319 m north): GeographicLib
+    `echo 47.397752 8.545604 490 | CartConvert -p 9 -l 47.397742 8.545594 488` prints
+    0.754955177 1.111871533 1.999999858; tests/test_geodesy.py holds it at 1 km too."""
     origin = (47.397742, 8.545594, 488.0)
     east_north_up = frames.geodetic_to_enu(47.397742 + 1e-5, 8.545594 + 1e-5, 490.0, origin)
-    assert math.isclose(east_north_up[1], 1.11319, rel_tol=1e-4)  # 1e-5 deg of latitude
-    assert math.isclose(east_north_up[0], 1.11319 * math.cos(math.radians(47.397742)), rel_tol=1e-4)
-    assert east_north_up[2] == 2.0
+    assert east_north_up == pytest.approx([0.754955177, 1.111871533, 1.999999858], abs=1e-8)

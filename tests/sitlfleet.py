@@ -72,9 +72,22 @@ def pointed_at(config: Path, base: int, out: Path, **edits: Any) -> Path:
     return path
 
 
-def fly_subprocess(config: Path, out: Path, duration: float, timeout_s: float = 1800) -> subprocess.CompletedProcess[str]:
+def fly_subprocess(
+    config: Path, out: Path, duration: float, timeout_s: float = 1800
+) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-m", "quadlink", "fly", "--config", str(config), "--out", str(out), "--duration", f"{duration:g}"],
+        [
+            sys.executable,
+            "-m",
+            "quadlink",
+            "fly",
+            "--config",
+            str(config),
+            "--out",
+            str(out),
+            "--duration",
+            f"{duration:g}",
+        ],
         capture_output=True,
         text=True,
         timeout=timeout_s,

@@ -147,6 +147,7 @@ def _run_check(args: argparse.Namespace) -> int:
 
 def _run_fly(args: argparse.Namespace) -> int:
     import signal
+    import threading
 
     from . import embedded
     from .flight.run import Flight
@@ -177,7 +178,11 @@ def _run_fly(args: argparse.Namespace) -> int:
         else:
             raise KeyboardInterrupt
 
-    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    # Signal handlers exist only in the main thread (fly run from a thread keeps Python's).
+    main_thread = threading.current_thread() is threading.main_thread()
+    old = (
+        {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)} if main_thread else {}
+    )
     try:
         urls = {v.name: v.url for v in scenario.vehicles if v.url}
         if scenario.flight.sim is not None:

@@ -79,6 +79,10 @@ class LimitsConfig:
     formation_tolerance_m: float = 0.5
     tolerance_time_s: float = 3.0
     tilt_limit_share: float = 0.05  # of the steady phase at the tilt limit: oscillating
+    # fly's divergence watch: beyond any of these while flying our setpoints, a vehicle is held, then landed
+    max_error_m: float = 10.0
+    max_speed_m_s: float = 15.0
+    max_altitude_m: float | None = None  # None: the geofence's top, else 120 m
 
 
 @dataclass(frozen=True)
@@ -500,6 +504,9 @@ def _limits(node: _Node) -> LimitsConfig:
         node.fail(
             node.key("tilt_limit_share"), f"expected a share of the steady phase in [0, 1], got {share:g}"
         )
+    max_error = node.number("max_error_m", 10.0, positive=True)
+    max_speed = node.number("max_speed_m_s", 15.0, positive=True)
+    max_alt = node.number("max_altitude_m", None, optional=True, positive=True)
     node.finish()
     return LimitsConfig(
         math.radians(90.0 if math.isnan(tilt) else tilt),
@@ -512,6 +519,9 @@ def _limits(node: _Node) -> LimitsConfig:
         formation_tol,
         tol_time,
         share,
+        max_error,
+        max_speed,
+        None if math.isnan(max_alt) else max_alt,
     )
 
 

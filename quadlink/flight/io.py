@@ -17,6 +17,7 @@ from ..mavlink.connection import SOURCE_COMPONENT, SOURCE_SYSTEM
 from .vehicle import FlightVehicle
 
 Log = Callable[[str], None]
+ALIVE_STEP_S = 0.1  # the most one pass of the loop counts for on the link-loss clock
 
 
 class FlightIO:
@@ -29,6 +30,11 @@ class FlightIO:
         self._log_encoder = LogEncoder(SOURCE_SYSTEM, SOURCE_COMPONENT)
         self.stop_requested = False
         self.last_rx_wall = time.monotonic()
+        # Wall time this loop has been running, less its own stalls (a pass never counts for
+        # more than ALIVE_STEP_S): a link is judged lost on this clock, so that a stall of ours
+        # (a GC, a busy machine) is not taken for every vehicle going silent.
+        self.alive_s = 0.0
+        self._last_pass = time.monotonic()
 
     def log_message(self, msg: Any) -> None:
         self.tlog.write(self._log_encoder.pack(msg))
@@ -46,11 +52,15 @@ class FlightIO:
             readable = list(fds)
         count = 0
         wall = time.monotonic()
+        self.alive_s += min(max(wall - self._last_pass, 0.0), ALIVE_STEP_S)
+        self._last_pass = wall
         for fd in readable:
             v = fds[fd]
             for m in v.session.link.recv():
                 v.session.handle(m, wall)
                 count += 1
+            if v.session.new_position:
+                v.rx_alive_s = self.alive_s
         if count:
             self.last_rx_wall = wall
         for v in self.vehicles:

@@ -9,6 +9,7 @@ vehicle's measured loop delay to when the setpoint will act.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections import deque
@@ -30,6 +31,7 @@ from ..mission import Join
 from ..trajectory import Trajectory
 from . import preflight
 from .control import FollowerTick, Kinematics, OuterLoop, followers_step, joining
+from .failsafe import Bounds, Landing, divergence, landing_done, landing_targets, predicted, setpoint_problem
 from .gains import GainPlanner, loop_delay_s
 from .identify import Identification
 from .io import FlightIO, Log
@@ -43,6 +45,9 @@ GRAVITY = 9.81
 STREAM_BEFORE_OFFBOARD_S = 1.2  # PX4: setpoints must stream > 1 s before OFFBOARD is taken
 IDENTIFY_BUDGET_S = 60.0  # wall time the in-flight identification may add to the offboard wait
 OFFBOARD_TRIES = 3  # a switch refused because the stream broke is asked again after a fresh one
+WALL_LOSS_S = 1.0  # no telemetry this long on the loop's own clock: lost, whatever the vehicles' clocks say
+LAND_RETRY_S = 1.0  # the land command again, until the vehicle is seen disarmed
+LOST_LAND_WAIT_S = 10.0  # how long the end waits for vehicles that stay lost
 LEADER_WAIT_S = 0.003  # wall time a follower's tick may wait for the leader's same-time state
 OFFSET_SAMPLES = 64
 
@@ -108,6 +113,9 @@ class Flight(FlightIO):
         self._to_record: list[tuple[FlightVehicle, Any, float, float, int]] = []
         self._follower_batch: list[tuple[FlightVehicle, int, float, FollowerTick]] = []
         self._ref_cache: dict[float, Any] = {}
+        lim = s.limits
+        top = lim.geofence_max_enu_m[2] if lim.geofence_max_enu_m is not None else 120.0
+        self._bounds = Bounds(lim.max_error_m, lim.max_speed_m_s, lim.max_altitude_m or top)
         self.gain_planner = GainPlanner(s)
         self._gain_notes: dict[str, str] = {}
         self.plan = plan_mission(s, self._ref_shift(), 0.0)  # replaced at mission start
@@ -134,7 +142,12 @@ class Flight(FlightIO):
                 self._land_all()
             except KeyboardInterrupt:
                 interrupted = True
-                self.log("quadlink fly: interrupted again: not waiting for the landings")
+                still = [v for v in self.vehicles if v.name in landing_targets(self._landing_view())]
+                flying = ", ".join(self._last_seen(still)) or "none"
+                self.log(f"quadlink fly: warning: interrupted again: still flying: {flying}")
+                self._event(
+                    None, f"interrupted while landing; still flying: {', '.join(v.name for v in still)}"
+                )
             self.status.close()
             for v in self.vehicles:
                 v.session.link.close()
@@ -222,6 +235,8 @@ class Flight(FlightIO):
             v.stream_first_ms = v.stream_last_ms = -1
         self._wait_for_stream()
         self._command_all("arming", lambda v: v.session.arm(True))
+        for v in self.vehicles:
+            v.armed_by_us = True
         if f.start == "takeoff":
             self._takeoff()
         # PX4 takes OFFBOARD only from a stream it has seen unbroken for a second: arming or a
@@ -371,8 +386,8 @@ class Flight(FlightIO):
             now = self._mission_now()
             if now is not None and now >= duration:
                 return True
-            if time.monotonic() - self.last_rx_wall > self.s.flight.connect_timeout_s:
-                self._event(None, f"no telemetry from any vehicle for {self.s.flight.connect_timeout_s:g} s")
+            if all(v.state == LOST for v in self.vehicles):
+                self._event(None, "every vehicle lost: ending the mission")
                 return False
         raise KeyboardInterrupt
 
@@ -606,7 +621,11 @@ class Flight(FlightIO):
         assert v.profile is not None
         if self._fenced(v):
             return
-        thrust = v.profile.normalized(cmd.thrust_n)
+        thrust = v.profile.normalized(cmd.thrust_n) if math.isfinite(cmd.thrust_n) else math.nan
+        problem = setpoint_problem(cmd.eta_d, thrust, self.s.limits.max_tilt_rad)
+        if problem:
+            self._refuse_setpoint(v, stamp_ms, problem)
+            return
         v.session.link.send(codec.attitude_target(v.session.sysid, stamp_ms, cmd.eta_d, thrust))
         self.tick_latency_s.append(time.monotonic() - v.session.telemetry.position_wall)
         v.last_command, v.last_thrust_norm = cmd, thrust
@@ -614,6 +633,23 @@ class Flight(FlightIO):
         v.ticks += 1
         v.clamps += int(cmd.flags != 0)
         self._to_record.append((v, cmd, horizon, thrust, stamp_ms))
+
+    def _refuse_setpoint(self, v: FlightVehicle, stamp_ms: int, problem: str) -> None:
+        """The last line: a bad command is never sent. Level at hover thrust instead, and the
+        flight's failsafe (hold, then land)."""
+        assert v.profile is not None
+        a = v.session.telemetry.attitude
+        yaw = float(a.euler_enu_flu[2]) if a is not None else 0.0
+        level = np.array([0.0, 0.0, yaw if math.isfinite(yaw) else 0.0])
+        v.session.link.send(codec.attitude_target(v.session.sysid, stamp_ms, level, v.profile.hover_throttle))
+        self._event(v, f"{problem} not sent: level at hover thrust, holding")
+        self._hold_then_land(v)
+
+    def _hold_then_land(self, v: FlightVehicle) -> None:
+        if v.state in (FLYING, WAITING):
+            self._hold(v)
+            now = self._mission_now() or 0.0
+            v.land_at_s = now + self.s.flight.hold_s
 
     def _ref(self, t: float) -> Any:
         """The reference at mission time t, cached: a fleet's ticks share their stamps."""
@@ -705,11 +741,37 @@ class Flight(FlightIO):
         self._next_watch_t = now + 0.5 / self.s.rates.outer_hz
         f = self.s.flight
         for v in self.vehicles:
+            self._watch_trust(v)
             self._watch_link(v, now, f.telemetry_timeout_s)
             self._watch_mode(v)
+            self._watch_divergence(v)
+            if v.land_at_s is not None and now >= v.land_at_s and v.state == HOLDING:
+                v.land_at_s = None
+                self._land(v)
         self._watch_leader(now)
-        self._watch_separation()
+        self._watch_separation(now)
         self._watch_tolerance(now)
+
+    def _watch_trust(self, v: FlightVehicle) -> None:
+        """What the session refused becomes events; a reboot mid-mission releases the vehicle
+        and tells it to land (its clock, its origin and its mode are new)."""
+        s = v.session
+        while s.alerts:
+            what = s.alerts.popleft()
+            self._event(v, what, fails=not what.startswith("refused"))
+        if s.rebooted and v.state in (FLYING, HOLDING, WAITING):
+            self._event(v, "rebooted mid-mission: released, told to land")
+            self._land(v)
+
+    def _watch_divergence(self, v: FlightVehicle) -> None:
+        if v.state != FLYING or v.kin is None:
+            return
+        err = self.tracks[v.index].last_err
+        error = float(np.linalg.norm(err)) if err is not None else math.nan
+        why = divergence(v.kin.pos, v.kin.vel, error, self._bounds)
+        if why:
+            self._event(v, f"diverging: {why}: holding, then landing")
+            self._hold_then_land(v)
 
     def _watch_tolerance(self, now: float) -> None:
         for v in self.vehicles:
@@ -730,6 +792,10 @@ class Flight(FlightIO):
         p = v.session.telemetry.position
         newest = self._mission_time(v, p.stamp_ms) if p is not None else v.kin.t
         age = now - max(v.kin.t, newest)
+        # ... and on the loop's own clock: a fleet that died stops the vehicles' clocks too
+        silent = self.alive_s - v.rx_alive_s
+        if silent > max(timeout, WALL_LOSS_S):
+            age = max(age, silent)
         if v.state != LOST and age > timeout:
             v.state, v.lost_at_s = LOST, now
             self._event(v, f"lost: no telemetry for {age:.2f} s: no more setpoints")
@@ -749,7 +815,7 @@ class Flight(FlightIO):
             if v.session.in_offboard and self.leader_lost_at is None and not self.mission_end_reason:
                 self._resume(v, f"link back after {gone:.1f} s, still in {v.session.mode_name}: resumed")
             else:
-                v.state = RELEASED
+                v.state = RELEASED  # its own failsafe took it: still ours to land at the end
                 self._event(v, f"link back after {gone:.1f} s, in {v.session.mode_name}: released")
 
     def _resume(self, v: FlightVehicle, why: str) -> None:
@@ -764,8 +830,8 @@ class Flight(FlightIO):
         s = v.session
         if v.state == FLYING and s.in_offboard:
             v.offboard_seen = True  # the heartbeat has caught up with the accepted mode switch
-        if v.state == FLYING and v.offboard_seen and not s.in_offboard:
-            v.state = RELEASED
+        if v.state == FLYING and v.offboard_seen and s.left_offboard:
+            v.state, v.taken_over = RELEASED, True
             self._event(v, f"left offboard (now {s.mode_name}): released, not fought")
 
     def _watch_leader(self, now: float) -> None:
@@ -796,11 +862,18 @@ class Flight(FlightIO):
                     f"leader {self.leader.state}: followers held {self.s.flight.hold_s:g} s, landing"
                 )
 
-    def _watch_separation(self) -> None:
-        seen = [v for v in self.vehicles if v.kin is not None and v.state != LOST]
+    def _watch_separation(self, now: float) -> None:
+        """Every vehicle, a lost one where it may have drifted to since its last report."""
+        seen = [v for v in self.vehicles if v.kin is not None and v.state not in (LANDED,)]
         if len(seen) < 2:
             return
-        pos = np.array([v.kin.pos for v in seen if v.kin is not None])
+        pos = np.array(
+            [
+                predicted(v.kin.pos, v.kin.vel, now - v.kin.t) if v.state == LOST else v.kin.pos
+                for v in seen
+                if v.kin is not None
+            ]
+        )
         gaps = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=2)
         gaps[np.diag_indices(len(seen))] = np.inf
         limit = self.s.limits.min_separation_m
@@ -837,37 +910,64 @@ class Flight(FlightIO):
         v.state = LANDING
         v.session.land()
 
-    def _event(self, v: FlightVehicle | None, what: str) -> None:
+    def _event(self, v: FlightVehicle | None, what: str, fails: bool = True) -> None:
         now = self._mission_now()
         t = now if now is not None else math.nan
         name = v.name if v is not None else "fleet"
-        self.events.append(Event(t, name, what))
+        self.events.append(Event(t, name, what, fails))
         self.status.note(f"t = {t:6.2f} s  {name}: {what}")
         self.log_text(f"ql {name}: {what}"[:50], mav.MAV_SEVERITY_WARNING)
 
     # ------------------------------------------------------------------ the end
     def _land_all(self) -> None:
+        """Every vehicle quadlink armed and no pilot took over is told to land, lost or not,
+        and told again every LAND_RETRY_S until its heartbeats say disarmed (a link that
+        comes back hears it at once), for disarm_timeout_s at most; vehicles lost all along are
+        waited for LOST_LAND_WAIT_S only. The exit names whoever was last seen flying."""
         self.phase = ENDING
-        armed = [v for v in self.vehicles if v.session.armed and v.state != LOST]
-        for v in armed:
-            if v.state != LANDING:
-                self._land(v)
-        if not armed:
+        if not self._landing_view():
             return
-        self.log(f"quadlink fly: landing {len(armed)} vehicle(s), waiting for them to disarm")
-        try:
-            self.wait_for(
-                "landing",
-                lambda: all(not v.session.armed for v in armed),
-                self.s.flight.disarm_timeout_s,
-                poll_s=0.01,
-            )
-        except FlightError:
-            still = [v.name for v in armed if v.session.armed]
-            self._event(None, f"still armed after {self.s.flight.disarm_timeout_s:g} s: {', '.join(still)}")
-        for v in armed:
-            if not v.session.armed:
+        targets = landing_targets(self._landing_view())
+        if not targets:
+            return
+        self.log(f"quadlink fly: landing {len(targets)} vehicle(s), waiting for them to disarm")
+        started = time.monotonic()
+        sent: dict[str, float] = {}
+
+        def done() -> bool:
+            now = time.monotonic()
+            for v in self.vehicles:
+                if (
+                    v.name in landing_targets(self._landing_view())
+                    and now - sent.get(v.name, -1e9) >= LAND_RETRY_S
+                ):
+                    sent[v.name] = now
+                    self._land(v)
+            return landing_done(self._landing_view(), now - started, LOST_LAND_WAIT_S)
+
+        with contextlib.suppress(FlightError):  # the wait's end is reported just below
+            self.wait_for("landing", done, self.s.flight.disarm_timeout_s, poll_s=0.01)
+        for v in self.vehicles:
+            if v.session.confirmed_disarmed and v.armed_by_us:
                 v.state = LANDED
+        still = [v for v in self.vehicles if v.name in landing_targets(self._landing_view())]
+        if still:
+            self._event(None, f"still flying at exit (last seen armed): {', '.join(self._last_seen(still))}")
+
+    def _landing_view(self) -> list[Landing]:
+        return [
+            Landing(v.name, v.armed_by_us, v.taken_over, v.session.confirmed_disarmed, v.state == LOST)
+            for v in self.vehicles
+        ]
+
+    def _last_seen(self, vehicles: list[FlightVehicle]) -> list[str]:
+        out = []
+        for v in vehicles:
+            pos = v.world_position()
+            where = "?" if pos is None else f"{pos[2]:.1f} m up"
+            ago = self.alive_s - v.rx_alive_s
+            out.append(f"{v.name} ({where}, {ago:.1f} s ago)")
+        return out
 
     def _scenario_offset_s(self) -> float:
         """An embedded fleet starts its disturbances when every vehicle is offboard; the
@@ -924,8 +1024,9 @@ class Flight(FlightIO):
         doc["gains_flown"] = {
             v.name: _gains_doc(v.loop.gains, v.role) for v in self.vehicles if v.loop is not None
         }
-        doc["verdict"] = failure_line([(e.vehicle, e.what) for e in self.events])
-        ok = completed and not interrupted and not diverged and not self.events
+        doc["verdict"] = failure_line([(e.vehicle, e.what) for e in self.events if e.fails])
+        doc["refused"] = {v.name: dict(v.session.refused) for v in self.vehicles if v.session.refused}
+        ok = completed and not interrupted and not diverged and not any(e.fails for e in self.events)
         return FlightResult(doc, self.events, completed, interrupted, ok, str(self.tlog.path), delays)
 
 

@@ -35,6 +35,7 @@ class Event:
     t_mission_s: float
     vehicle: str
     what: str
+    fails: bool = True  # the flight did not go as it should (a refused packet alone does not)
 
 
 @dataclass
@@ -67,6 +68,10 @@ class FlightVehicle:
     pending_since: float | None = None  # wall time a tick began waiting for the leader
     watch: ToleranceWatch | None = None  # its error against its tolerance (the verdict)
     ident: Identification | None = None  # attitude.identify: its test after the take-off
+    armed_by_us: bool = False  # quadlink armed it: it is told to land at the end, whatever happened
+    taken_over: bool = False  # it left our mode with its link healthy (a pilot): never commanded
+    rx_alive_s: float = 0.0  # FlightIO.alive_s when its newest telemetry arrived
+    land_at_s: float | None = None  # held by a failsafe: land at this mission time
     identified: ResponseModel | None = None  # ... and what it measured
 
     @property

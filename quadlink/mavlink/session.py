@@ -16,11 +16,13 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from . import modes
 from .codec import Attitude, Geodetic, Position, attitude_of, global_of, home_of, position_of
 from .connection import Link, command_name, result_name
+from .trust import RESET_SAMPLES, SenderTracks, StampTrack, implausible_attitude, implausible_position
 
 PX4, ARDUPILOT = "px4", "ardupilot"
 AUTOPILOTS = {mav.MAV_AUTOPILOT_PX4: PX4, mav.MAV_AUTOPILOT_ARDUPILOTMEGA: ARDUPILOT}
@@ -109,6 +111,18 @@ class Session:
         self.lag_samples: deque[float] = deque(maxlen=16)  # TIMESYNC loop lag [s]
         self._timesync_sent: dict[int, float] = {}
         self.scenario_t0_ms: int | None = None  # when a simulator's disturbances started
+        # What the link said that was not believed (trust.py), by reason, and lines for the
+        # flight to report; a reboot and a second talker on the system id, latched.
+        self.refused: dict[str, int] = {}
+        self.alerts: deque[str] = deque(maxlen=64)
+        self.rebooted = False
+        self.conflict = False
+        self.heartbeats: deque[Heartbeat] = deque(maxlen=4)  # the newest few, oldest first
+        self._stamps = {"position": StampTrack(), "attitude": StampTrack()}
+        self._believed: tuple[float, Any, Any] | None = None  # (t [s], pos, vel) last believed
+        self._refused_run: list[tuple[float, Any, Any]] = []  # refused positions agreeing
+        self._senders: dict[tuple[int, int], SenderTracks] = {}
+        self._alerted: dict[str, float] = {}
 
     # ------------------------------------------------------------------ who it is
     @property
@@ -130,6 +144,21 @@ class Session:
         return hb is not None and modes.follows_setpoints(hb.autopilot, hb.base_mode, hb.custom_mode)
 
     @property
+    def confirmed_disarmed(self) -> bool:
+        """Disarmed by its two newest heartbeats, and no second talker on its id: one
+        heartbeat (or a spoofer's) is not enough to stop telling a vehicle to land."""
+        hbs = list(self.heartbeats)[-2:]
+        return len(hbs) == 2 and not any(h.armed for h in hbs) and not self.conflict
+
+    @property
+    def left_offboard(self) -> bool:
+        """Out of offboard by its two newest heartbeats (a single spoofed one is not a pilot)."""
+        hbs = list(self.heartbeats)[-2:]
+        return len(hbs) == 2 and not any(
+            modes.follows_setpoints(h.autopilot, h.base_mode, h.custom_mode) for h in hbs
+        )
+
+    @property
     def mode_name(self) -> str:
         hb = self.heartbeat
         return "-" if hb is None else modes.mode_name(hb.autopilot, hb.base_mode, hb.custom_mode)
@@ -145,6 +174,7 @@ class Session:
             return
         if self.heartbeat is None or src != self.heartbeat.sysid:
             return
+        self._sequence(m, wall)
         handler = _HANDLERS.get(kind)
         if handler is not None:
             handler(self, m, wall)
@@ -159,6 +189,8 @@ class Session:
             return
         if self.heartbeat is not None and m.get_srcSystem() != self.heartbeat.sysid:
             return  # the first autopilot that spoke is the one this session flies
+        if self.heartbeat is not None:
+            self._sequence(m, wall)
         self.heartbeat = Heartbeat(
             m.get_srcSystem(),
             m.get_srcComponent(),
@@ -169,29 +201,101 @@ class Session:
             m.system_status,
             wall,
         )
+        self.heartbeats.append(self.heartbeat)
+
+    # ------------------------------------------------------------------ what is believed
+    def alert(self, key: str, text: str, wall: float, every_s: float = 5.0) -> None:
+        """A line for the flight's events, at most once every every_s per kind."""
+        if wall - self._alerted.get(key, -math.inf) >= every_s:
+            self._alerted[key] = wall
+            self.alerts.append(text)
+
+    def _refuse(self, what: str, why: str, wall: float) -> None:
+        self.refused[what] = self.refused.get(what, 0) + 1
+        self.alert(f"refused {what}", f"refused {what}: {why} ({self.refused[what]} so far)", wall)
+
+    def _sequence(self, m: Any, wall: float) -> None:
+        key = (m.get_srcSystem(), m.get_srcComponent())
+        tracks = self._senders.setdefault(key, SenderTracks())
+        if tracks.see(m.get_seq(), wall):
+            self.conflict = True
+            self.alert(
+                "conflict",
+                f"a second talker uses system {key[0]} component {key[1]} (sequence numbers interleave): "
+                "its state cannot be trusted (sign the link)",
+                wall,
+                every_s=1e9,
+            )
+
+    def _stamp(self, stream: str, raw_ms: int, wall: float) -> int | None:
+        """The unwrapped stamp to take, or None (a duplicate, or a jump not yet confirmed)."""
+        track = self._stamps[stream]
+        outliers = track.outliers
+        verdict, stamp = track.accept(raw_ms)
+        if track.outliers > outliers:  # a jump the next stamp did not confirm: one bad stamp
+            self._refuse(f"{stream} stamp", f"time_boot_ms {track.last_outlier} ms off its clock", wall)
+        if verdict in ("old", "held"):
+            return None
+        if verdict == "reboot" and not self.rebooted:
+            self.rebooted = True
+            self._believed = None
+            self.alert("reboot", f"rebooted: its clock went back to {raw_ms / 1000.0:.1f} s", wall, 1e9)
+        return stamp
 
     def _position(self, m: Any, wall: float) -> None:
+        stamp = self._stamp("position", m.time_boot_ms, wall)
+        if stamp is None:
+            return
         p = position_of(m)
-        old = self.telemetry.position
-        if old is None or p.stamp_ms > old.stamp_ms:
-            self.telemetry.position = p
-            self.telemetry.position_wall = wall
-            self.telemetry.position_stamps.append(p.stamp_ms)
-            self.new_position = True
+        t = stamp * 1e-3
+        why = implausible_position(p.pos_local_enu, p.vel_enu, self._believed, t)
+        if why and not self._estimator_reset(t, p, wall):
+            self._refuse("LOCAL_POSITION_NED", why, wall)
+            return
+        self._believed = (t, p.pos_local_enu, p.vel_enu)
+        p = Position(stamp, p.pos_local_enu, p.vel_enu)
+        self.telemetry.position = p
+        self.telemetry.position_wall = wall
+        self.telemetry.position_stamps.append(p.stamp_ms)
+        self.new_position = True
+
+    def _estimator_reset(self, t: float, p: Position, wall: float) -> bool:
+        """Refused positions that keep agreeing with one another for RESET_SAMPLES samples
+        are an estimator that reset its position (a GPS glitch healed), not a spike."""
+        run = self._refused_run
+        if run and implausible_position(p.pos_local_enu, p.vel_enu, run[-1], t):
+            run.clear()
+        run.append((t, p.pos_local_enu, p.vel_enu))
+        if len(run) < RESET_SAMPLES or implausible_position(p.pos_local_enu, p.vel_enu, None, t):
+            return False
+        run.clear()
+        self.alert("reset", "its position estimate jumped and held: taken as an estimator reset", wall, 1.0)
+        return True
 
     def _attitude(self, m: Any, wall: float) -> None:
-        a = attitude_of(m)
-        old = self.telemetry.attitude
-        if a is not None and (old is None or a.stamp_ms >= old.stamp_ms):
-            self.telemetry.attitude = a
+        q = (m.q1, m.q2, m.q3, m.q4) if m.get_type() == "ATTITUDE_QUATERNION" else None
+        rates = np.array([m.rollspeed, m.pitchspeed, m.yawspeed], dtype=np.float64)
+        why = implausible_attitude(q, rates)
+        if why:
+            self._refuse(m.get_type(), why, wall)
+            return
+        stamp = self._stamp("attitude", m.time_boot_ms, wall)
+        a = attitude_of(m) if stamp is not None else None
+        if a is not None:
+            self.telemetry.attitude = Attitude(stamp, a.euler_enu_flu, a.euler_rates)  # type: ignore[arg-type]
             self.telemetry.attitude_wall = wall
 
     def _global(self, m: Any, wall: float) -> None:
-        if m.lat != 0 or m.lon != 0:
-            self.telemetry.global_position = global_of(m)
+        g = global_of(m)
+        if (m.lat != 0 or m.lon != 0) and _on_earth(g):
+            self.telemetry.global_position = g
 
     def _home(self, m: Any, wall: float) -> None:
-        self.telemetry.home = home_of(m)
+        h = home_of(m)
+        if not _on_earth(h):
+            self._refuse("HOME_POSITION", f"lat {h.lat_deg:g}, lon {h.lon_deg:g}, alt {h.alt_m:g} m", wall)
+            return
+        self.telemetry.home = h
 
     def _sys_status(self, m: Any, wall: float) -> None:
         bit = mav.MAV_SYS_STATUS_PREARM_CHECK
@@ -336,6 +440,15 @@ class Session:
         if not self.lag_samples:
             return None
         return float(sorted(self.lag_samples)[len(self.lag_samples) // 2])
+
+
+def _on_earth(g: Geodetic) -> bool:
+    return (
+        abs(g.lat_deg) <= 90.0
+        and abs(g.lon_deg) <= 180.0
+        and math.isfinite(g.alt_m)
+        and -500 < g.alt_m < 10_000
+    )
 
 
 _INT_TYPES = {

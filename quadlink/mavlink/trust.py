@@ -1,0 +1,168 @@
+"""What a link says is untrusted: the checks that decide whether a message may be believed.
+
+* ``StampTrack``: a stream's time_boot_ms, unwrapped at 2^32 ms. A stamp that jumps (back:
+  a reboot or garbage; forward: a resumed link or garbage) is refused until the next one
+  confirms the new timeline; then it is a reboot, or a link that came back. One bad stamp
+  thus moves no clock.
+* ``implausible_position`` / ``implausible_attitude``: non-finite numbers, values beyond a
+  quadrotor's physics (positions beyond 100 km of the origin, 100 m/s, 60 m/s^2 between two
+  samples, a position that jumps away from where its velocity carried it, a quaternion far
+  from unit length, 35 rad/s of body rate).
+* ``SenderTracks``: MAVLink's per-sender sequence numbers. One talker counts up by one a
+  packet (losses skip ahead, a late packet steps back once); two talkers with one system id
+  interleave two counters, which shows as two tracks that both keep growing.
+
+Pure decisions on numbers: the session calls them and counts what they refuse.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+
+WRAP_MS = 1 << 32  # time_boot_ms is a uint32 of milliseconds: it wraps after 49.7 days
+JUMP_MS = 2000  # a stamp further than this from the last one is a jump, to be confirmed
+POSITION_MAX_M = 1e5
+SPEED_MAX_M_S = 100.0
+ACCEL_MAX_M_S2 = 100.0  # between two samples: beyond a quadrotor in flight (a skid on landing is less)
+JUMP_SLACK_M = 0.5  # a position may land this far (plus 10 m/s x dt) from where its velocity took it
+QUAT_NORM_TOL = 0.05
+RATE_MAX_RAD_S = 35.0  # 2000 deg/s: a gyro's full scale
+RESET_SAMPLES = 25  # consecutive refused positions that agree with each other: an estimator reset
+
+
+@dataclass
+class StampTrack:
+    """One stream's clock. ``accept(raw)`` -> (verdict, unwrapped ms): verdict is ``new``
+    (take it), ``old`` (a duplicate or a late packet: ignore), ``held`` (a jump: not taken
+    until the next stamp confirms it), ``reboot`` (the clock went back and the next stamp
+    confirmed it: take it, a new timeline) or ``resumed`` (a forward jump, confirmed: take it,
+    a link that came back or a reader that stalled). A held stamp that the next one does not
+    confirm was an outlier: ``outliers`` counts them, ``last_outlier`` is the newest."""
+
+    last: int | None = None
+    epoch: int = 0
+    pending: int | None = None  # a jump's stamp, waiting for the next to confirm it
+    outliers: int = 0
+    last_outlier: int | None = None
+
+    def accept(self, raw_ms: int) -> tuple[str, int]:
+        u = int(raw_ms) + self.epoch * WRAP_MS
+        if self.last is None:
+            self.last = u
+            return "new", u
+        if self.last - u > WRAP_MS // 2:  # the 2^32 ms wrap, not a jump back
+            self.epoch += 1
+            u += WRAP_MS
+        d = u - self.last
+        if self.pending is not None and u == self.pending:
+            return "held", u  # the jump's stamp again (ATTITUDE beside ATTITUDE_QUATERNION)
+        if self.pending is not None and 0 < u - self.pending <= JUMP_MS:
+            back = self.pending < self.last
+            self.pending = None
+            self.last = u
+            return ("reboot" if back else "resumed"), u
+        if 0 < d <= JUMP_MS:
+            self._drop_pending()
+            self.last = u
+            return "new", u
+        if -JUMP_MS < d <= 0:
+            return "old", u
+        self._drop_pending()
+        self.pending = u
+        return "held", u
+
+    def _drop_pending(self) -> None:
+        if self.pending is not None:
+            self.outliers += 1
+            self.last_outlier = self.pending - self.epoch * WRAP_MS
+            self.pending = None
+
+    def reset(self) -> None:
+        self.last, self.epoch, self.pending = None, 0, None
+
+
+def implausible_position(pos: Array, vel: Array, prev: tuple[float, Array, Array] | None, t_s: float) -> str:
+    """Why a local position (ENU [m], [m/s]) at vehicle time t_s cannot be believed, or "";
+    prev: the last believed (t [s], pos, vel)."""
+    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+        return "not a finite number"
+    if float(np.max(np.abs(pos))) > POSITION_MAX_M:
+        return f"a position {float(np.max(np.abs(pos))):.3g} m from its origin"
+    speed = float(np.linalg.norm(vel))
+    if speed > SPEED_MAX_M_S:
+        return f"a speed of {speed:.3g} m/s"
+    if prev is None:
+        return ""
+    t0, p0, v0 = prev
+    dt = t_s - t0
+    if not 0.0 < dt <= 0.5:
+        return ""  # too far apart to compare: the limits above are all there is
+    accel = float(np.linalg.norm(vel - v0)) / dt
+    if accel > ACCEL_MAX_M_S2:
+        return f"{accel:.3g} m/s^2 since the last sample"
+    miss = float(np.linalg.norm(pos - (p0 + 0.5 * (v0 + vel) * dt)))
+    if miss > JUMP_SLACK_M + 10.0 * dt:
+        return f"a jump of {miss:.3g} m from where its velocity took it"
+    return ""
+
+
+def implausible_attitude(q: tuple[float, float, float, float] | None, rates: Array) -> str:
+    """Why an attitude (its quaternion, where sent, and body rates [rad/s]) cannot be believed."""
+    if q is not None:
+        norm = math.sqrt(sum(c * c for c in q))
+        if not math.isfinite(norm) or abs(norm - 1.0) > QUAT_NORM_TOL:
+            return f"a quaternion of length {norm:.3g}"
+    if not np.all(np.isfinite(rates)):
+        return "not a finite number"
+    if float(np.max(np.abs(rates))) > RATE_MAX_RAD_S:
+        return f"a body rate of {float(np.max(np.abs(rates))):.3g} rad/s"
+    return ""
+
+
+@dataclass
+class _Track:
+    seq: int
+    count: int
+    first_wall: float
+    last_wall: float
+
+
+@dataclass
+class SenderTracks:
+    """The sequence numbers of one (system, component): how many talkers share it."""
+
+    tracks: list[_Track] = field(default_factory=list)
+    conflict: bool = False  # latched once two talkers were seen
+
+    def see(self, seq: int, wall: float) -> bool:
+        """Take one packet's sequence number; True when this shows a second talker."""
+        self.tracks = [t for t in self.tracks if wall - t.last_wall < 2.0]
+        best = None
+        for t in self.tracks:
+            ahead = (seq - t.seq) % 256
+            if ahead <= 16 and (best is None or ahead < (seq - best.seq) % 256):
+                best = t
+        if best is None:
+            best = _Track(seq, 1, wall, wall)
+            self.tracks.append(best)
+        else:
+            best.seq, best.count, best.last_wall = seq, best.count + 1, wall
+        # A track just behind this one is the same counter come round (a burst lost, and the
+        # counter wrapped onto an old track): one sender, merged.
+        self.tracks = [t for t in self.tracks if t is best or (best.seq - t.seq) % 256 > 16]
+        # Two counters both still counting: one jump of a single sender leaves its old track idle
+        grown = [
+            t
+            for t in self.tracks
+            if t.count >= 20 and t.last_wall - t.first_wall >= 0.5 and wall - t.last_wall < 0.5
+        ]
+        if len(grown) >= 2 and not self.conflict:
+            self.conflict = True
+            return True
+        return False

@@ -10,13 +10,20 @@ Behaviour copied from the real autopilots (DESIGN.md s5, s8):
 - ArduPilot GUIDED reads SET_ATTITUDE_TARGET thrust as a climb rate (0.5 = hold) unless
   GUID_OPTIONS bit 3 is set; after GUID_TIMEOUT without setpoints it levels and holds.
 - The thrust curve hovers at MPC_THR_HOVER on PX4 (0.5); ArduPilot hovers near 0.36 while its
-  MOT_THST_HOVER parameter says 0.39, as the real ArduPilot SITL does.
+  MOT_THST_HOVER parameter says 0.39, as the real ArduPilot SITL does (with ``attitude:
+  autopilot`` the curve is the autopilot's own, ``sitl_mock.motors``; with the companion it is
+  linear through that hover).
+- Arming is refused until the estimate is valid (``sitl_mock.readiness``).
+- With ``attitude: autopilot`` a setpoint reaches the attitude loop ``setpoint_latency_s`` after
+  it arrives (the autopilot's MAVLink receive and setpoint hand-off, and what the real SITL's
+  sensor pipeline adds, in one pure delay).
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import ClassVar
 
@@ -54,6 +61,9 @@ class Personality:
     hold = "AUTO.LOITER"
     land = "AUTO.LAND"
     takeoff = "AUTO.TAKEOFF"
+    # The autopilot path (``attitude: autopilot``) only:
+    setpoint_latency_s = 0.0
+    estimator_delay_s = 0.0
 
     def mode_from_custom(self, custom_mode: int) -> str | None:
         for name, value in self.modes.items():
@@ -95,6 +105,10 @@ class PX4(Personality):
         "MAV_SYS_ID": (1.0, 250.0),
     }
     int_params: ClassVar[frozenset[str]] = frozenset({"COM_OBL_RC_ACT", "SYS_AUTOSTART", "MAV_SYS_ID"})
+    # Chosen with the step test (DESIGN.md s6: 80-96 ms of dead time on real PX4 SIH): PX4's
+    # controllers, SIH's motor lag and filters account for about 45 ms of it on this airframe.
+    setpoint_latency_s = 0.044
+    estimator_delay_s = 0.004  # EKF2's output predictor: the attitude a sample behind
 
 
 class ArduPilot(Personality):
@@ -133,6 +147,10 @@ class ArduPilot(Personality):
     )
     sysid_param = "SYSID_THISMAV"
     version = 4 << 24 | 5 << 16  # Copter 4.5
+    # Copter's input shaping, attitude and rate loops and the motors (sitl_mock.motors) account
+    # for the whole of the 60-80 ms dead time real Copter SITL shows: no latency of its own.
+    setpoint_latency_s = 0.0
+    estimator_delay_s = 0.004  # EKF3's output predictor: the attitude a sample behind
     offboard = "GUIDED"
     hold = "LOITER"
     land = "LAND"
@@ -163,6 +181,12 @@ class Autopilot:
     spawn_enu: np.ndarray
     weight_n: float
     params: dict[str, float] = field(default_factory=dict)
+    # the vehicle's thrust curve, thrust / weight of a throttle; None: linear through the hover
+    thrust_ratio: Callable[[float], float] | None = None
+    hover: float = math.nan  # the throttle that hovers (NaN: the personality's true_hover)
+    setpoint_latency_s: float = 0.0
+    ready_s: float = 0.0  # simulated time from which it may arm
+    arm_denied_text: str = "Arming denied"
     armed: bool = False
     mode: str = ""
     stream: deque[float] = field(default_factory=lambda: deque(maxlen=64))
@@ -173,10 +197,13 @@ class Autopilot:
     _takeoff_alt: float = TAKEOFF_ALT
     _stream_start: float | None = None
     _takeoff_target: tuple[float, float, float] | None = None
+    _pending: deque[Setpoint] = field(default_factory=deque)  # arrived, not yet at the attitude loop
 
     def __post_init__(self) -> None:
         self.params = {**self.personality.params, **self.params, self.personality.sysid_param: self.row + 1.0}
         self.mode = self.personality.hold if self.personality.name == "px4" else "STABILIZE"
+        if math.isnan(self.hover):
+            self.hover = self.personality.true_hover
 
     # ------------------------------------------------------------------ what it reports
     @property
@@ -184,24 +211,33 @@ class Autopilot:
         return self.personality.modes[self.mode]
 
     def say(self, severity: int, text: str) -> None:
-        self.statustext.append((severity, text[:50]))
+        self.statustext.append((severity, text))  # longer than 50 bytes: sent in chunks
 
     # ------------------------------------------------------------------ inputs
     def on_setpoint(self, sp: Setpoint) -> None:
+        """A setpoint arrives: it counts for the stream rules now and is followed once the
+        setpoint latency has passed."""
         if not self.stream or sp.t - self.stream[-1] >= 0.5:
             self._stream_start = sp.t  # a new stream (the first, or after a gap)
+        self.stream.append(sp.t)
+        if self.setpoint_latency_s > 0.0 and sp.kind in ("attitude", "rates"):
+            self._pending.append(sp)
+        else:  # torque goes to the mixer as it comes, a position to the position loop
+            self._pending.clear()  # the newest setpoint wins
+            self._follow(sp)
+
+    def _follow(self, sp: Setpoint) -> None:
         if self.failsafe == "guided timeout":
             self.failsafe = ""  # Copter resumes on the next target
             self.say(6, "Guided: setpoints resumed")
         if sp.kind in ("attitude", "rates") and math.isnan(sp.thrust):  # throttle ignored
             prev = self.setpoint
-            sp.thrust = (
-                prev.thrust
-                if prev is not None and not math.isnan(prev.thrust)
-                else self.personality.true_hover
-            )
+            sp.thrust = prev.thrust if prev is not None and not math.isnan(prev.thrust) else self.hover
         self.setpoint = sp
-        self.stream.append(sp.t)
+
+    def _follow_due(self, t: float) -> None:
+        while self._pending and self._pending[0].t + self.setpoint_latency_s <= t + 1e-9:
+            self._follow(self._pending.popleft())
 
     def streaming(self, t: float) -> bool:
         """PX4's rule: an unbroken stream (no gap of 0.5 s or more: faster than 2 Hz) that
@@ -214,9 +250,13 @@ class Autopilot:
             and t - self._stream_start > 1.0
         )
 
-    def arm(self, on: bool, landed: bool, force: bool = False) -> int:
+    def arm(self, on: bool, landed: bool, force: bool = False, t: float = math.inf) -> int:
+        """Arm or disarm at simulated time t (arming waits for a valid estimate, ``ready_s``)."""
         if on == self.armed:
             return ACCEPTED
+        if on and t < self.ready_s - 1e-9:
+            self.say(2, self.arm_denied_text)
+            return DENIED
         if not landed and not force:  # arming or disarming in the air needs the force code
             return DENIED
         self.armed = on
@@ -252,12 +292,14 @@ class Autopilot:
             self.mode = "AUTO.TAKEOFF"
             self.say(6, "Takeoff")
         else:  # ArduPilot climbs in GUIDED until a new target arrives
+            self._pending.clear()
             self.setpoint = Setpoint("position", t, pos_enu=self._takeoff_target)
         return ACCEPTED
 
     # ------------------------------------------------------------------ the clock
     def update(self, t: float, landed: bool, crashed: bool, pos_enu: np.ndarray) -> None:
         """Timeouts and transitions at simulated time t."""
+        self._follow_due(t)
         if crashed and self.armed:
             self.armed = False
             self.failsafe = "crash"
@@ -301,8 +343,12 @@ class Autopilot:
 
     # ------------------------------------------------------------------ the output
     def thrust_n(self, normalized: float) -> float:
-        """The vehicle's thrust curve: linear through the true hover throttle."""
-        return self.weight_n * max(0.0, min(1.0, normalized)) / self.personality.true_hover
+        """The vehicle's thrust curve (a fresh vehicle's): linear through the hover throttle
+        unless the autopilot path gives its own."""
+        d = max(0.0, min(1.0, normalized))
+        if self.thrust_ratio is not None:
+            return self.weight_n * self.thrust_ratio(d)
+        return self.weight_n * d / self.hover
 
     def control(self, pos_enu: np.ndarray, yaw: float) -> tuple[int, dict[str, object]]:
         """The fleet control mode for this vehicle and what it tracks."""
@@ -321,12 +367,16 @@ class Autopilot:
         if sp.kind == "torque":
             return TORQUE, {"torque": sp.torque, "thrust": self.thrust_n(sp.thrust)}
         if sp.kind == "rates":
-            return ATTITUDE, {"rates": sp.rates_flu, "thrust": self.thrust_n(sp.thrust)}
+            return ATTITUDE, {
+                "rates": sp.rates_flu,
+                "thrust": self.thrust_n(sp.thrust),
+                "throttle": sp.thrust,
+            }
         ap_climb = self.personality.name == "ardupilot" and not int(self.params["GUID_OPTIONS"]) & 8
         if ap_climb:
             climb = (sp.thrust - 0.5) * 2.0 * self.params["PILOT_SPEED_UP"] / 100.0
             return CLIMB_RATE, {"eta": sp.eta_enu_flu, "climb": climb}
-        return ATTITUDE, {"eta": sp.eta_enu_flu, "thrust": self.thrust_n(sp.thrust)}
+        return ATTITUDE, {"eta": sp.eta_enu_flu, "thrust": self.thrust_n(sp.thrust), "throttle": sp.thrust}
 
 
 def setpoint_from_attitude_target(msg: object, t: float) -> Setpoint | None:

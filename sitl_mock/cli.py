@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import signal
 import sys
 from typing import Any
@@ -50,7 +51,33 @@ def build_parser() -> argparse.ArgumentParser:
         help="wall seconds to wait for a vehicle's answer before running on without it",
     )
     ap.add_argument(
-        "--companion", choices=("rise", "stock"), default=None, help="attitude loop each vehicle hosts"
+        "--attitude",
+        choices=("autopilot", "companion"),
+        default=None,
+        help="autopilot (default): each vehicle flies its autopilot's own attitude and thrust path; "
+        "companion: the companion loop a vehicle carrying quadlink hosts",
+    )
+    ap.add_argument(
+        "--companion",
+        choices=("rise", "stock"),
+        default=None,
+        help="the companion loop (--attitude companion)",
+    )
+    ap.add_argument(
+        "--ready-after",
+        type=float,
+        default=None,
+        metavar="S",
+        help="the estimate is valid (position sent, arming allowed) S simulated seconds after boot "
+        "(default: the personality's, 38 ardupilot, 5 px4)",
+    )
+    ap.add_argument(
+        "--heading",
+        type=float,
+        default=None,
+        metavar="DEG",
+        help="compass heading every vehicle boots with (0 = north, the default, as SITL), unless the "
+        "scenario gives a vehicle its yaw_deg",
     )
     ap.add_argument(
         "--duration", type=float, default=None, metavar="S", help="stop after S simulated seconds"
@@ -105,6 +132,16 @@ def config_from_args(args: argparse.Namespace) -> Any:
             raise QuadlinkError(f"--faults: {exc}") from None
     if args.companion:
         kw["companion"] = args.companion
+    if args.attitude:
+        kw["attitude"] = args.attitude
+    if args.ready_after is not None:
+        if not (math.isfinite(args.ready_after) and args.ready_after >= 0.0):
+            raise QuadlinkError(f"--ready-after: expected seconds >= 0, got {args.ready_after:g}")
+        kw["ready_after_s"] = args.ready_after
+    if args.heading is not None:
+        if not math.isfinite(args.heading):
+            raise QuadlinkError(f"--heading: expected compass degrees, got {args.heading:g}")
+        kw["heading_deg"] = args.heading
     if args.onboard_log:
         kw["onboard_log"] = args.onboard_log
     if not args.lockstep_timeout > 0:
@@ -175,8 +212,12 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, stop)
     with fleet:
         mode = "lockstep" if cfg.lockstep else f"{cfg.speedup:g}x real time"
+        attitude = (
+            "the autopilot's attitude path" if cfg.attitude == "autopilot" else f"companion {cfg.companion}"
+        )
         print(
-            f"sitl-mock: {cfg.n} {cfg.personality} vehicle(s), {mode}, physics {cfg.physics_hz:g} Hz",
+            f"sitl-mock: {cfg.n} {cfg.personality} vehicle(s), {mode}, physics {cfg.physics_hz:g} Hz, "
+            f"{attitude}, estimate valid after {fleet.readiness.ready_s:g} s",
             flush=True,
         )
         for line in fleet.endpoints():

@@ -627,8 +627,7 @@ def _sample(fleet: Fleet, i: int, t_us: int) -> Sample:
     """Vehicle i as its telemetry reports it this tick (``Fleet._kinematics``, noise and all)."""
     k = fleet._kinematics(i)
     sp_euler = frames.euler_enu_flu_to_ned_frd(*(float(c) for c in fleet.state.sp_eta[i]))
-    ap = fleet.autopilots[i]
-    thrust = float(fleet.state.sp_thrust[i]) / float(fleet.weight[i]) * ap.personality.true_hover
+    thrust = fleet.throttle_setpoint(i)
     lat, lon, alt = fleet.geodetic(np.array(k.pos_enu))
     return Sample(
         t_us=t_us,

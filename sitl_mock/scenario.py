@@ -3,10 +3,15 @@
 A small YAML file, every key optional::
 
     fleet: paper            # the paper's leader + six followers at Eq. (66), or a count
-    vehicles: [{spawn_enu_m: [0, 0, 0], yaw_deg: 90}, ...]   # instead of fleet
+    vehicles: [{spawn_enu_m: [0, 0, 0], yaw_deg: 90}, ...]   # instead of fleet; yaw_deg is a
+                            # compass heading (0 north, 90 east), heading_deg where left out
+    heading_deg: 0          # every vehicle's heading unless it has its own (SITL boots facing north)
     home: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488}
     physics_hz: 2000
-    companion: rise         # rise | stock
+    attitude: autopilot     # autopilot: the autopilot's own attitude and thrust path |
+                            # companion: the companion loop of a vehicle carrying quadlink
+    companion: rise         # rise | stock (the companion loop, with attitude: companion)
+    ready_after_s: 38       # when the estimate is valid (default: the personality's, 38 ardupilot, 5 px4)
     td_r: 20
     noise: {position_m: 0.0, attitude_rad: 0.0}
     seed: 1
@@ -48,7 +53,10 @@ _KEYS = {
     "vehicles",
     "home",
     "physics_hz",
+    "attitude",
     "companion",
+    "ready_after_s",
+    "heading_deg",
     "td_r",
     "noise",
     "seed",
@@ -123,6 +131,17 @@ def load(path: str | Path, n: int | None) -> dict[str, Any]:
     if companion not in ("rise", "stock"):
         _fail(source, "companion", f"expected rise or stock, got {companion!r}")
     out["companion"] = companion
+    if "attitude" in data:
+        attitude = data["attitude"]
+        if attitude not in ("autopilot", "companion"):
+            _fail(source, "attitude", f"expected autopilot or companion, got {attitude!r}")
+        out["attitude"] = attitude
+    if "ready_after_s" in data and data["ready_after_s"] is not None:
+        out["ready_after_s"] = _num(source, data, "ready_after_s", 0.0, "")
+        if out["ready_after_s"] < 0.0:
+            _fail(source, "ready_after_s", f"expected seconds >= 0, got {data['ready_after_s']!r}")
+    if "heading_deg" in data:
+        out["heading_deg"] = _num(source, data, "heading_deg", 0.0, "")
     noise = data.get("noise") or {}
     out["noise_pos_m"] = _num(source, noise, "position_m", 0.0, "noise.")
     out["noise_att_rad"] = _num(source, noise, "attitude_rad", 0.0, "noise.")
@@ -176,15 +195,18 @@ def _spawn(source: str, data: dict[str, Any], n: int | None) -> tuple[np.ndarray
             if not (isinstance(p, list) and len(p) == 3 and all(isinstance(c, (int, float)) for c in p)):
                 _fail(source, f"vehicles[{i}].spawn_enu_m", f"expected [x, y, z] in metres, got {p!r}")
             spawn.append([float(c) for c in p])  # type: ignore[union-attr]
-            yaw.append(math.radians(90.0 - _num(source, v, "yaw_deg", 0.0, f"vehicles[{i}].")))
+            if "yaw_deg" in v:  # type: ignore[operator]
+                yaw.append(math.radians(90.0 - _num(source, v, "yaw_deg", 0.0, f"vehicles[{i}].")))
+            else:
+                yaw.append(math.nan)  # the fleet's heading (heading_deg, --heading)
         return np.array(spawn), np.array(yaw)
     fleet = data.get("fleet", "paper")
     if fleet == "paper":
-        return PAPER_SPAWN.copy(), np.full(7, math.pi / 2)
+        return PAPER_SPAWN.copy(), np.full(7, math.nan)
     count = fleet if isinstance(fleet, int) and fleet > 0 else n
     if count is None:
         raise QuadlinkError(f"{source}: fleet: expected paper or a vehicle count, got {fleet!r}")
-    return np.array([[3.0 * i, 0.0, 0.0] for i in range(count)]), np.full(count, math.pi / 2)
+    return np.array([[3.0 * i, 0.0, 0.0] for i in range(count)]), np.full(count, math.nan)
 
 
 def _loads(source: str, d: dict[str, Any], n: int) -> Loads:

@@ -25,6 +25,7 @@ from quadlink.control.gains import PAPER
 from quadlink.errors import QuadlinkError
 
 from . import frames
+from .attitude import PATH_ARDUPILOT, PATH_COMPANION, PATH_PX4, new_path, nominal_thrust_ratio
 from .autopilot import (
     ACCEPTED,
     DENIED,
@@ -39,7 +40,9 @@ from .disturbances import Loads
 from .dynamics import GRAVITY, Airframe, plant_params
 from .faults import NONE, Faults, FaultyPipe
 from .links import TcpServerLink, UdpLink
+from .motors import throttle_for
 from .onboardlog import OnboardLogs
+from .readiness import Readiness
 from .vehicle import (
     ATTITUDE,
     CLIMB_RATE,
@@ -74,8 +77,11 @@ DEFAULT_RATES = {
     "ATTITUDE_TARGET": 10.0,
     "HOME_POSITION": 0.5,
 }
-MSG_IDS = {name: getattr(mav, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_RATES}
+# ArduPilot's own streams on top (EKF_STATUS_REPORT is in its EXTRA3 group, 1 Hz in SITL).
+ARDUPILOT_RATES = {"EKF_STATUS_REPORT": 1.0}
+MSG_IDS = {name: getattr(mav, f"MAVLINK_MSG_ID_{name}") for name in (*DEFAULT_RATES, *ARDUPILOT_RATES)}
 MSG_NAMES = {v: k for k, v in MSG_IDS.items()}
+ATTITUDE_PATHS = ("autopilot", "companion")
 
 
 @dataclass
@@ -92,10 +98,17 @@ class FleetConfig:
     lockstep_timeout_s: float = 1.0
     physics_hz: float = 2000.0
     tick_hz: float = MAX_RATE_HZ
+    # autopilot: each vehicle flies its autopilot's own attitude and thrust path (sitl_mock.attitude);
+    # companion: the companion loop a vehicle carrying quadlink hosts (``companion`` picks it)
+    attitude: str = "autopilot"
     companion: str = "rise"  # rise | stock
     td_r: float = 20.0
     spawn_enu: np.ndarray | None = None  # (n, 3); default: a row 3 m apart
-    yaw_enu: np.ndarray | None = None
+    yaw_enu: np.ndarray | None = None  # (n,) rad, ENU; NaN entries (or None): heading_deg
+    heading_deg: float = 0.0  # compass, 0 = north (as SITL boots), for every vehicle yaw_enu leaves open
+    ready_after_s: float | None = (
+        None  # estimate valid after [s]; None: the personality's (sitl_mock.readiness)
+    )
     home_lat_deg: float = 47.397742
     home_lon_deg: float = 8.545594
     home_alt_m: float = 488.0
@@ -180,8 +193,10 @@ class VehicleLink:
         self.up = FaultyPipe(up, rng)
         self.down = FaultyPipe(down, np.random.default_rng([cfg.seed, i, 1]))
         self.counters = Counters()
-        self.intervals = dict(DEFAULT_RATES)
-        self.next_due = dict.fromkeys(DEFAULT_RATES, 0.0)
+        self.default_rates = {**DEFAULT_RATES, **(ARDUPILOT_RATES if cfg.personality == "ardupilot" else {})}
+        self.intervals = dict(self.default_rates)
+        self.next_due = dict.fromkeys(self.default_rates, 0.0)
+        self.text_id = 0  # STATUSTEXT.id of the last text sent in chunks
         self.released_stamp_ms = -1  # newest lockstep telemetry the client has been given
         self.answered_ms = -1  # newest telemetry stamp a setpoint has echoed
         self.engaged = False  # a lockstep client answers this vehicle: wait for it
@@ -234,11 +249,27 @@ class Fleet:
         spawn = (
             cfg.spawn_enu if cfg.spawn_enu is not None else np.array([[3.0 * i, 0.0, 0.0] for i in range(n)])
         )
-        yaw = cfg.yaw_enu if cfg.yaw_enu is not None else np.full(n, math.pi / 2)  # facing north
+        if cfg.attitude not in ATTITUDE_PATHS:
+            raise ValueError(f"attitude: expected autopilot or companion, got {cfg.attitude!r}")
+        if not math.isfinite(cfg.heading_deg):
+            raise ValueError(f"heading_deg: expected a finite number, got {cfg.heading_deg!r}")
+        self.readiness = Readiness.of(cfg.personality, cfg.ready_after_s)
+        heading_yaw = math.pi / 2 - math.radians(cfg.heading_deg)  # compass -> ENU yaw
+        yaw = np.full(n, heading_yaw)
+        if cfg.yaw_enu is not None:
+            given = np.asarray(cfg.yaw_enu, dtype=np.float64).reshape(n)
+            yaw = np.where(np.isnan(given), yaw, given)
         self.spawn = np.asarray(spawn, dtype=np.float64).reshape(n, 3)
-        self.state = new_state(self.spawn.copy(), np.asarray(yaw, dtype=np.float64))
+        self.state = new_state(self.spawn.copy(), yaw)
         self.plant = plant_params([cfg.airframe] * n)
         self.weight = self.plant.mass * GRAVITY
+        companion_path = cfg.attitude == "companion"
+        kind = (
+            PATH_COMPANION
+            if companion_path
+            else (PATH_ARDUPILOT if cfg.personality == "ardupilot" else PATH_PX4)
+        )
+        self.path = new_path(kind, n, cfg.physics_hz)
         g = PAPER.attitude
         self.companion = CompanionGains(
             g.lam, g.sigma, g.ks, g.beta, cfg.td_r, np.array([2.0, 2.0, 1.0]), np.array([0.3, 0.3, 0.3])
@@ -252,7 +283,7 @@ class Fleet:
         self.loads = cfg.loads or self._no_loads
         self.loads_t0: float | None = 0.0 if cfg.loads_start == "boot" else None
         personality = PERSONALITIES[cfg.personality]()
-        self.autopilots = [Autopilot(i, personality, self.spawn[i], float(self.weight[i])) for i in range(n)]
+        self.autopilots = [self._autopilot(i, personality, companion_path) for i in range(n)]
         self.onboard: OnboardLogs | None = None  # opened last, once the ports are bound
         self.links: list[VehicleLink] = []
         try:
@@ -279,6 +310,10 @@ class Fleet:
                 f"{cfg.lockstep_hz:g} Hz must divide one another evenly"
             )
         self.lockstep_every = round(per_period)
+        # The estimator's delay: telemetry reports the state this many ticks old (a ring of states).
+        delay_s = 0.0 if companion_path else personality.estimator_delay_s
+        self._delay_ticks = round(delay_s / self.tick_s)
+        self._past_x = np.repeat(self.state.x[None], self._delay_ticks + 1, axis=0)
         self.ticks = 0
         self.behind_reported = 0.0
         self.lockstep_timeouts = 0
@@ -287,13 +322,30 @@ class Fleet:
         self._kin_cache: dict[int, tuple[int, _Kin]] = {}
         self._after_ack: list[bytes] = []
         # Compile (or load) the physics kernels now, not inside the first paced tick.
-        advance(0.0, 0, self.h, self.state, self.companion, self.pos_gains, self.plant, self.loads)
+        advance(0.0, 0, self.h, self.state, self.companion, self.pos_gains, self.plant, self.loads, self.path)
         if cfg.onboard_log is not None:
             try:
                 self.onboard = OnboardLogs(cfg.onboard_log, self)
             except QuadlinkError:
                 self.close()  # release the ports
                 raise
+
+    def _autopilot(self, i: int, personality: Any, companion_path: bool) -> Autopilot:
+        weight = float(self.weight[i])
+        ready = dict(ready_s=self.readiness.ready_s, arm_denied_text=self.readiness.arm_denied_text())
+        if companion_path:  # the thrust curve and timing the companion has always flown
+            return Autopilot(i, personality, self.spawn[i], weight, **ready)  # type: ignore[arg-type]
+        path = self.path
+        return Autopilot(
+            i,
+            personality,
+            self.spawn[i],
+            weight,
+            thrust_ratio=lambda d: nominal_thrust_ratio(path, d),
+            hover=float(path.p.motors.hover),
+            setpoint_latency_s=personality.setpoint_latency_s,
+            **ready,  # type: ignore[arg-type]
+        )
 
     # ------------------------------------------------------------------ lifecycle
     def endpoints(self) -> list[str]:
@@ -400,7 +452,10 @@ class Fleet:
             self.pos_gains,
             self.plant,
             loads,
+            self.path,
         )
+        if self._delay_ticks:
+            self._past_x[self.ticks % len(self._past_x)] = self.state.x
         # Time is a count of physics steps: summing h would drift off the millisecond grid
         # that time_boot_ms, rates and fault windows are read on.
         self.steps += self.steps_per_tick
@@ -509,10 +564,12 @@ class Fleet:
                 * self.tick_s
             )  # type: ignore[arg-type]
             s.sp_thrust[i] = what["thrust"]  # type: ignore[assignment]
+            s.sp_throttle[i] = what["throttle"]  # type: ignore[assignment]
         elif mode in (ATTITUDE, CLIMB_RATE):
             s.sp_eta[i] = what["eta"]  # type: ignore[assignment]
             if mode == ATTITUDE:
                 s.sp_thrust[i] = what["thrust"]  # type: ignore[assignment]
+                s.sp_throttle[i] = what["throttle"]  # type: ignore[assignment]
             else:
                 s.vel_target[i] = (0.0, 0.0, what["climb"])  # type: ignore[assignment]
         elif mode == TORQUE:
@@ -560,7 +617,7 @@ class Fleet:
             params[6] = float(m.z)
         result = UNSUPPORTED
         if c == mav.MAV_CMD_COMPONENT_ARM_DISARM:
-            result = ap.arm(params[0] >= 0.5, landed, force=params[1] == 21196.0)
+            result = ap.arm(params[0] >= 0.5, landed, force=params[1] == 21196.0, t=self.t)
         elif c == mav.MAV_CMD_DO_SET_MODE:
             result = self._set_mode(ap, params[0], params[1], params[2], landed)
         elif c == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
@@ -599,12 +656,13 @@ class Fleet:
         if not (math.isfinite(msg_id) and math.isfinite(interval_us)):
             return DENIED
         name = MSG_NAMES.get(int(msg_id))
-        if name is None:
+        if name is None or name not in v.default_rates:
             return UNSUPPORTED
+        # Set before the estimate is valid, a gated stream starts once it is (readiness.sends).
         if interval_us == -1:
             v.intervals[name] = 0.0
         elif interval_us == 0:
-            v.intervals[name] = DEFAULT_RATES[name]
+            v.intervals[name] = v.default_rates[name]
         elif 1e6 / MAX_RATE_HZ <= interval_us <= 60e6:
             v.intervals[name] = 1e6 / interval_us
             v.next_due[name] = self.t
@@ -619,8 +677,13 @@ class Fleet:
         # Sent after the COMMAND_ACK, as PX4 does.
         if mid == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             self._after_ack.append(self._autopilot_version(v))
-        elif mid in MSG_NAMES:
-            self._after_ack.append(self._telemetry(v, MSG_NAMES[mid]))
+        elif mid in MSG_NAMES and MSG_NAMES[mid] in v.default_rates:
+            name = MSG_NAMES[mid]
+            if not self.readiness.sends(name, self.t):
+                # Not available yet: PX4's stream cannot send it and says so; ArduPilot accepts
+                # the request and sends nothing.
+                return FAILED if self.cfg.personality == "px4" else ACCEPTED
+            self._after_ack.append(self._telemetry(v, name))
         else:
             return UNSUPPORTED
         return ACCEPTED
@@ -725,7 +788,7 @@ class Fleet:
         for v in self.links:
             ap = self.autopilots[v.sysid - 1]
             for sev, text in ap.statustext:
-                self._send(v, v.encode(v.mav.statustext_send, sev, text.encode()))
+                self._statustext(v, sev, text)
             ap.statustext.clear()
             for name, hz in v.intervals.items():
                 lockstep_stream = self.cfg.lockstep and name in ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION")
@@ -733,6 +796,9 @@ class Fleet:
                     due = lockstep_boundary
                 else:
                     due = hz > 0.0 and self.t + 1e-9 >= v.next_due[name]
+                if due and not self.readiness.sends(name, self.t):
+                    v.next_due[name] = self.t  # the stream starts the tick it may
+                    continue
                 if due:
                     try:
                         data = self._telemetry(v, name)
@@ -751,7 +817,7 @@ class Fleet:
         cached = self._kin_cache.get(i)
         if cached is not None and cached[0] == self.ticks:
             return cached[1]
-        x = self.state.x[i]
+        x = self._past_x[self.ticks % len(self._past_x), i] if self._delay_ticks else self.state.x[i]
         px, py, pz = (float(c) for c in x[0:3] - self.spawn[i])
         noise = self._noise[i] if self._noise is not None else np.zeros(5)
         if self.cfg.noise_pos_m:
@@ -803,13 +869,13 @@ class Fleet:
                 3,
             )
         if name == "SYS_STATUS":
-            sensors = 0b1111111 | mav.MAV_SYS_STATUS_PREARM_CHECK  # pre-arm checks pass
+            sensors = 0b1111111 | mav.MAV_SYS_STATUS_PREARM_CHECK
             remaining = max(0, 100 - int(self.t / 36.0))
             return v.encode(
                 m.sys_status_send,
                 sensors,
                 sensors,
-                sensors,
+                self.readiness.health_bits(self.t),  # the pre-arm checks pass once it is ready
                 200,
                 16000 - 10 * (100 - remaining),
                 -1,
@@ -847,7 +913,7 @@ class Fleet:
         if name == "ATTITUDE_TARGET":
             r, p_, y = frames.euler_enu_flu_to_ned_frd(*(float(c) for c in s.sp_eta[i]))
             q = frames.quat_of_euler(r, p_, y)
-            thrust = float(s.sp_thrust[i]) / float(self.weight[i]) * ap.personality.true_hover
+            thrust = self.throttle_setpoint(i)
             return v.encode(m.attitude_target_send, ms, 0b00000111, q, 0.0, 0.0, 0.0, min(1.0, thrust))
         if name == "HOME_POSITION":
             lat, lon, alt = self.geodetic(self.spawn[i])
@@ -865,7 +931,32 @@ class Fleet:
                 0.0,
                 int(self.t * 1e6),
             )
+        if name == "EKF_STATUS_REPORT":
+            good = self.readiness.ready(self.t)
+            var = 0.02 if good else 0.0  # what a settled EKF3 reports in SITL
+            flags = self.readiness.ekf_flags(self.t)
+            return v.encode(m.ekf_status_report_send, flags, var, var, var, var if good else 0.0, 0.0, 0.0)
         raise KeyError(name)
+
+    def _statustext(self, v: VehicleLink, severity: int, text: str) -> None:
+        """STATUSTEXT, a text longer than 50 bytes in chunks as MAVLink 2 sends it (an id
+        shared by the chunks, chunk_seq counting up)."""
+        data = text.encode()
+        if len(data) <= 50:
+            self._send(v, v.encode(v.mav.statustext_send, severity, data))
+            return
+        v.text_id = v.text_id % 65535 + 1
+        for k in range(0, len(data), 50):
+            chunk = data[k : k + 50]
+            self._send(v, v.encode(v.mav.statustext_send, severity, chunk, v.text_id, k // 50))
+
+    def throttle_setpoint(self, i: int) -> float:
+        """The normalized thrust vehicle i is asked for (ATTITUDE_TARGET, the onboard log): the
+        setpoint's own in ATTITUDE mode, the position or climb-rate loop's otherwise."""
+        ratio = float(self.state.sp_thrust[i]) / float(self.weight[i])
+        if self.path.p.kind == PATH_COMPANION:
+            return ratio * self.autopilots[i].personality.true_hover
+        return float(throttle_for(ratio, self.path.p.motors))
 
     def _autopilot_version(self, v: VehicleLink) -> bytes:
         caps = (

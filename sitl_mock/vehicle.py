@@ -1,17 +1,21 @@
-"""A fleet of simulated vehicles: the plant, the companion attitude loop that each vehicle
-hosts, the autopilot's own position controller, and solid ground, stepped together.
+"""A fleet of simulated vehicles: the plant, the attitude loop each vehicle flies, the autopilot's
+own position controller, and solid ground, stepped together.
 
 Each vehicle is in one control mode (``mode``), set by the autopilot (``autopilot``):
 
 - IDLE: disarmed or motors stopped; no thrust.
-- ATTITUDE: an attitude + thrust setpoint, tracked by the companion loop: the tracking
-  differentiator on the held setpoint and the attitude RISE (quadlink.control, Eq. 12-14,
-  42-51), or a plain PD attitude loop (the ``stock`` companion).
+- ATTITUDE: an attitude + thrust setpoint, tracked by the vehicle's attitude path.
 - TORQUE: body torque and thrust from outside (``quadlink companion``), straight to the mixer.
-- POSITION: the autopilot's own position controller (hold, takeoff, land) feeds the
-  companion loop, as PX4's and ArduPilot's position controllers feed their attitude loops.
+- POSITION: the autopilot's own position controller (hold, takeoff, land) feeds the attitude
+  path, as PX4's and ArduPilot's position controllers feed their attitude loops.
 - CLIMB_RATE: attitude from the setpoint, thrust from a vertical-speed loop on
   ``vel_target[2]`` (how ArduPilot GUIDED reads SET_ATTITUDE_TARGET thrust by default).
+
+The attitude path is the fleet's (``sitl_mock.attitude``): the autopilot's own attitude and rate
+controllers, thrust curve and motors (``attitude: autopilot``), or the companion loop a vehicle
+carrying quadlink hosts (``attitude: companion``): the tracking differentiator on the held
+setpoint and the attitude RISE (quadlink.control, Eq. 12-14, 42-51), or a plain PD attitude loop
+(the ``stock`` companion), at the physics rate, thrust as commanded.
 
 Frames are the plant's (ENU, FLU, Euler ZYX); sitl_mock.frames converts at the wire.
 """
@@ -28,6 +32,7 @@ from quadlink.control.attitude import attitude_pd, attitude_rise
 from quadlink.control.differentiator import wrap_pi
 from quadlink.control.inverter import invert, limit_thrust_vector
 
+from .attitude import PATH_COMPANION, AutopilotPath, new_path, path_step
 from .disturbances import Loads
 from .dynamics import GRAVITY, PlantParams, mix, rk4_quad
 
@@ -73,6 +78,7 @@ class FleetState(NamedTuple):
     companion: Array  # (n,) COMPANION_RISE or COMPANION_PD
     sp_eta: Array  # (n, 3) attitude setpoint (ENU/FLU Euler)
     sp_thrust: Array  # (n,) N
+    sp_throttle: Array  # (n,) normalized, ATTITUDE mode on the autopilot path (its thrust curve)
     sp_torque: Array  # (n, 3) N m (TORQUE mode)
     pos_target: Array  # (n, 3) POSITION mode target, world ENU
     vel_target: Array  # (n, 3) feed-forward velocity (land, takeoff)
@@ -102,6 +108,7 @@ def new_state(spawn_enu: Array, yaw: Array) -> FleetState:
         companion=z(n),
         sp_eta=z((n, 3)),
         sp_thrust=z(n),
+        sp_throttle=z(n),
         sp_torque=z((n, 3)),
         pos_target=spawn_enu.copy(),
         vel_target=z((n, 3)),
@@ -199,6 +206,111 @@ def _ground(s: FleetState, p: PlantParams) -> None:
 
 
 @kernel
+def _advance(
+    t0: float,
+    steps: int,
+    h: float,
+    s: FleetState,
+    g: CompanionGains,
+    pg: PositionGains,
+    p: PlantParams,
+    loads: Loads,
+    path: AutopilotPath,
+) -> float:
+    n = s.x.shape[0]
+    t = t0
+    companion = path.p.kind == PATH_COMPANION
+    for _ in range(steps):
+        _position_setpoints(s, pg, p, h)
+        _climb_rate_thrust(s, pg, p)
+        thrust = np.empty(n)
+        torque = np.empty((n, 3))
+        if companion:
+            _companion_commands(s, g, h, thrust, torque)
+        else:
+            path_step(
+                s.mode,
+                s.x,
+                s.landed,
+                s.ground_z,
+                s.crashed,
+                s.sp_eta,
+                s.sp_thrust,
+                s.sp_throttle,
+                path,
+                p,
+                h,
+                thrust,
+                torque,
+            )
+            for i in range(n):
+                m = s.mode[i]
+                if m == IDLE or s.crashed[i] == 1.0:
+                    thrust[i] = 0.0
+                    torque[i] = 0.0
+                elif m == TORQUE:
+                    thrust[i] = s.sp_thrust[i]
+                    torque[i] = s.sp_torque[i]
+                if s.landed[i] == 1.0:
+                    torque[i] = 0.0  # the ground holds the attitude (see _companion_commands)
+        u, tau, _ = mix(thrust, torque, p)
+        s.att_res[:, :] = torque - tau
+        s.u[:] = u
+        s.tau[:, :] = tau
+        rk4_quad(s.x, t, h, u, tau, loads, p)
+        t += h
+        _ground(s, p)
+    return t
+
+
+@kernel
+def _companion_commands(s: FleetState, g: CompanionGains, h: float, thrust: Array, torque: Array) -> None:
+    """Thrust and torque of the companion path: the attitude RISE (or the stock PD) at the
+    physics rate, thrust as commanded."""
+    n = s.x.shape[0]
+    for i in range(n):
+        if s.landed[i] == 1.0 and s.mode[i] != TORQUE:
+            _restart_companion(s, i, g)
+    eta = s.x[:, 6:9]
+    eta_dot = s.x[:, 9:12]
+    tau_rise = attitude_rise(
+        s.att_int,
+        s.att_e20,
+        s.td_x1,
+        s.td_x2,
+        s.sp_eta,
+        eta,
+        eta_dot,
+        h,
+        g.td_r,
+        g.gamma,
+        g.delta,
+        g.ks,
+        g.beta,
+        s.att_res,
+    )
+    # The stock loop reads the differentiator just stepped (dt = 0 leaves it as it is);
+    # only computed when some vehicle flies it.
+    tau_pd = tau_rise
+    if np.any(s.companion == COMPANION_PD):
+        tau_pd = attitude_pd(s.td_x1.copy(), s.td_x2.copy(), s.sp_eta, eta, eta_dot, 0.0, g.td_r, g.kp, g.kd)
+    for i in range(n):
+        m = s.mode[i]
+        if m == IDLE or s.crashed[i] == 1.0:
+            thrust[i] = 0.0
+            torque[i] = 0.0
+        elif m == TORQUE:
+            thrust[i] = s.sp_thrust[i]
+            torque[i] = s.sp_torque[i]
+        else:
+            thrust[i] = s.sp_thrust[i]
+            torque[i] = tau_rise[i] if s.companion[i] == COMPANION_RISE else tau_pd[i]
+        if s.landed[i] == 1.0:
+            # The ground holds the attitude: torque spent against it would only steal
+            # collective thrust in the mixer (airmode) and pin a tilted take-off down.
+            torque[i] = 0.0
+
+
 def advance(
     t0: float,
     steps: int,
@@ -208,63 +320,10 @@ def advance(
     pg: PositionGains,
     p: PlantParams,
     loads: Loads,
+    path: AutopilotPath | None = None,
 ) -> float:
-    """Step the fleet ``steps`` times by h [s] from t0; returns the new time."""
-    n = s.x.shape[0]
-    t = t0
-    for _ in range(steps):
-        _position_setpoints(s, pg, p, h)
-        _climb_rate_thrust(s, pg, p)
-        for i in range(n):
-            if s.landed[i] == 1.0 and s.mode[i] != TORQUE:
-                _restart_companion(s, i, g)
-        eta = s.x[:, 6:9]
-        eta_dot = s.x[:, 9:12]
-        tau_rise = attitude_rise(
-            s.att_int,
-            s.att_e20,
-            s.td_x1,
-            s.td_x2,
-            s.sp_eta,
-            eta,
-            eta_dot,
-            h,
-            g.td_r,
-            g.gamma,
-            g.delta,
-            g.ks,
-            g.beta,
-            s.att_res,
-        )
-        # The stock loop reads the differentiator just stepped (dt = 0 leaves it as it is);
-        # only computed when some vehicle flies it.
-        tau_pd = tau_rise
-        if np.any(s.companion == COMPANION_PD):
-            tau_pd = attitude_pd(
-                s.td_x1.copy(), s.td_x2.copy(), s.sp_eta, eta, eta_dot, 0.0, g.td_r, g.kp, g.kd
-            )
-        thrust = np.empty(n)
-        torque = np.empty((n, 3))
-        for i in range(n):
-            m = s.mode[i]
-            if m == IDLE or s.crashed[i] == 1.0:
-                thrust[i] = 0.0
-                torque[i] = 0.0
-            elif m == TORQUE:
-                thrust[i] = s.sp_thrust[i]
-                torque[i] = s.sp_torque[i]
-            else:
-                thrust[i] = s.sp_thrust[i]
-                torque[i] = tau_rise[i] if s.companion[i] == COMPANION_RISE else tau_pd[i]
-            if s.landed[i] == 1.0:
-                # The ground holds the attitude: torque spent against it would only steal
-                # collective thrust in the mixer (airmode) and pin a tilted take-off down.
-                torque[i] = 0.0
-        u, tau, _ = mix(thrust, torque, p)
-        s.att_res[:, :] = torque - tau
-        s.u[:] = u
-        s.tau[:, :] = tau
-        rk4_quad(s.x, t, h, u, tau, loads, p)
-        t += h
-        _ground(s, p)
-    return t
+    """Step the fleet ``steps`` times by h [s] from t0 on its attitude path (the companion's
+    when ``path`` is None); returns the new time. One compiled call for all the steps."""
+    if path is None:
+        path = new_path(PATH_COMPANION, s.x.shape[0], 1.0 / h)
+    return _advance(t0, steps, h, s, g, pg, p, loads, path)

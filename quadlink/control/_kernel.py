@@ -26,6 +26,11 @@ _KERNEL_FILES = (
     "sitl_mock/dynamics.py",
     "sitl_mock/disturbances.py",
     "sitl_mock/vehicle.py",
+    "sitl_mock/attitude.py",
+    "sitl_mock/quaternion.py",
+    "sitl_mock/px4_attitude.py",
+    "sitl_mock/ardupilot_attitude.py",
+    "sitl_mock/motors.py",
 )
 _KEEP_CACHES = 4
 

@@ -28,10 +28,9 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from quadlink.control import kernel
-
 from .ardupilot_attitude import ArduGains, ArduState, angle_boost, ardu_control, ardu_reset, new_ardu_state
 from .dynamics import GRAVITY, PlantParams
+from .inline import inline_kernel
 from .motors import MotorParams, ardupilot_motors, px4_motors, spooled_ratio, throttle_for, thrust_ratio
 from .px4_attitude import Px4Gains, Px4State, new_px4_state, px4_control, px4_reset
 from .quaternion import body_rates, euler_of_body, q_of_euler
@@ -90,7 +89,7 @@ def nominal_thrust_ratio(path: AutopilotPath, throttle: float) -> float:
     return float(thrust_ratio(throttle, 0.0, path.p.motors))
 
 
-@kernel
+@inline_kernel  # called once per physics step: inlined into the fleet's loop
 def path_step(
     mode: Array,
     x: Array,

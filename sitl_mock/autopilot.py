@@ -299,7 +299,8 @@ class Autopilot:
     # ------------------------------------------------------------------ the clock
     def update(self, t: float, landed: bool, crashed: bool, pos_enu: np.ndarray) -> None:
         """Timeouts and transitions at simulated time t."""
-        self._follow_due(t)
+        if self._pending:
+            self._follow_due(t)
         if crashed and self.armed:
             self.armed = False
             self.failsafe = "crash"

@@ -54,7 +54,7 @@ from .vehicle import (
     CompanionGains,
     PositionGains,
     _restart_companion,
-    advance,
+    advance_path,
     new_state,
 )
 
@@ -314,6 +314,9 @@ class Fleet:
         delay_s = 0.0 if companion_path else personality.estimator_delay_s
         self._delay_ticks = round(delay_s / self.tick_s)
         self._past_x = np.repeat(self.state.x[None], self._delay_ticks + 1, axis=0)
+        self._x_reported = self._past_x[0] if self._delay_ticks else self.state.x  # what telemetry reads
+        # From when each message may be sent (readiness), fixed at boot: looked up per message.
+        self._gate_s = {name: self.readiness.gate_s(name) for name in MSG_IDS}
         self.ticks = 0
         self.behind_reported = 0.0
         self.lockstep_timeouts = 0
@@ -322,7 +325,8 @@ class Fleet:
         self._kin_cache: dict[int, tuple[int, _Kin]] = {}
         self._after_ack: list[bytes] = []
         # Compile (or load) the physics kernels now, not inside the first paced tick.
-        advance(0.0, 0, self.h, self.state, self.companion, self.pos_gains, self.plant, self.loads, self.path)
+        s, path = self.state, self.path
+        advance_path(0.0, 0, self.h, s, self.companion, self.pos_gains, self.plant, self.loads, path)
         if cfg.onboard_log is not None:
             try:
                 self.onboard = OnboardLogs(cfg.onboard_log, self)
@@ -443,7 +447,7 @@ class Fleet:
                     self._handle(v, m)
         self._apply_autopilots()
         loads, t_loads = self._loads_now()
-        advance(
+        advance_path(
             t_loads,
             self.steps_per_tick,
             self.h,
@@ -455,7 +459,9 @@ class Fleet:
             self.path,
         )
         if self._delay_ticks:
-            self._past_x[self.ticks % len(self._past_x)] = self.state.x
+            ring = len(self._past_x)
+            self._past_x[self.ticks % ring] = self.state.x
+            self._x_reported = self._past_x[(self.ticks + 1) % ring]  # delay_ticks old
         # Time is a count of physics steps: summing h would drift off the millisecond grid
         # that time_boot_ms, rates and fault windows are read on.
         self.steps += self.steps_per_tick
@@ -796,7 +802,7 @@ class Fleet:
                     due = lockstep_boundary
                 else:
                     due = hz > 0.0 and self.t + 1e-9 >= v.next_due[name]
-                if due and not self.readiness.sends(name, self.t):
+                if due and self.t < self._gate_s[name] - 1e-9:  # not before the vehicle has it
                     v.next_due[name] = self.t  # the stream starts the tick it may
                     continue
                 if due:
@@ -817,7 +823,7 @@ class Fleet:
         cached = self._kin_cache.get(i)
         if cached is not None and cached[0] == self.ticks:
             return cached[1]
-        x = self._past_x[self.ticks % len(self._past_x), i] if self._delay_ticks else self.state.x[i]
+        x = self._x_reported[i]
         px, py, pz = (float(c) for c in x[0:3] - self.spawn[i])
         noise = self._noise[i] if self._noise is not None else np.zeros(5)
         if self.cfg.noise_pos_m:

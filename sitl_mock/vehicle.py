@@ -35,6 +35,7 @@ from quadlink.control.inverter import invert, limit_thrust_vector
 from .attitude import PATH_COMPANION, AutopilotPath, new_path, path_step
 from .disturbances import Loads
 from .dynamics import GRAVITY, PlantParams, mix, rk4_quad
+from .inline import inline_kernel
 
 Array = NDArray[np.float64]
 
@@ -206,7 +207,7 @@ def _ground(s: FleetState, p: PlantParams) -> None:
 
 
 @kernel
-def _advance(
+def advance_path(
     t0: float,
     steps: int,
     h: float,
@@ -217,6 +218,8 @@ def _advance(
     loads: Loads,
     path: AutopilotPath,
 ) -> float:
+    """Step the fleet ``steps`` times by h [s] from t0 on ``path`` (sitl_mock.attitude); returns
+    the new time."""
     n = s.x.shape[0]
     t = t0
     companion = path.p.kind == PATH_COMPANION
@@ -263,7 +266,7 @@ def _advance(
     return t
 
 
-@kernel
+@inline_kernel  # called once per physics step: inlined into the fleet's loop
 def _companion_commands(s: FleetState, g: CompanionGains, h: float, thrust: Array, torque: Array) -> None:
     """Thrust and torque of the companion path: the attitude RISE (or the stock PD) at the
     physics rate, thrust as commanded."""
@@ -326,4 +329,4 @@ def advance(
     when ``path`` is None); returns the new time. One compiled call for all the steps."""
     if path is None:
         path = new_path(PATH_COMPANION, s.x.shape[0], 1.0 / h)
-    return _advance(t0, steps, h, s, g, pg, p, loads, path)
+    return advance_path(t0, steps, h, s, g, pg, p, loads, path)

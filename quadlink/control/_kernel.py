@@ -31,6 +31,7 @@ _KERNEL_FILES = (
     "sitl_mock/px4_attitude.py",
     "sitl_mock/ardupilot_attitude.py",
     "sitl_mock/motors.py",
+    "sitl_mock/inline.py",
 )
 _KEEP_CACHES = 4
 

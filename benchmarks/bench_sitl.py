@@ -1,8 +1,9 @@
-"""Speed of sitl_mock (issue 3's targets). Run: python benchmarks/bench_sitl.py
+"""Speed of sitl_mock (issue 3's targets). Run: python benchmarks/bench_sitl.py [--attitude companion]
 
-Real-time factor of 7 vehicles (2 kHz physics, companion attitude RISE on, telemetry at
-50 Hz), free-running and in lockstep with a minimal client in another process, and the
-largest fleet that keeps real time on one core.
+Real-time factor of 7 vehicles (2 kHz physics, the autopilot's attitude path by default or the
+companion attitude RISE, telemetry at 50 Hz), free-running and in lockstep with a minimal
+client in another process, and the largest fleet that keeps real time on one core. The
+vehicles are ready at boot (``ready_after_s = 0``): a lockstep client answers their position.
 """
 
 from __future__ import annotations
@@ -16,9 +17,12 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from sitl_mock.harness import free_base_port
 from sitl_mock.server import Fleet, FleetConfig
 
+ATTITUDE = "autopilot"
+
 
 def free_running(n: int, seconds: float) -> float:
-    fleet = Fleet(FleetConfig(n=n, base_port=free_base_port(n), speedup=1e9), log=lambda _s: None)
+    cfg = FleetConfig(n=n, base_port=free_base_port(n), speedup=1e9, attitude=ATTITUDE, ready_after_s=0.0)
+    fleet = Fleet(cfg, log=lambda _s: None)
     try:
         t0 = time.perf_counter()
         fleet.run(lambda: False, duration_s=seconds)
@@ -59,7 +63,10 @@ def lockstep(n: int, seconds: float) -> float:
     proc = mp.Process(target=_client, args=(base, n, ready, stop), daemon=True)
     proc.start()
     ready.wait(10)
-    fleet = Fleet(FleetConfig(n=n, base_port=base, lockstep=True, lockstep_hz=50.0), log=lambda _s: None)
+    cfg = FleetConfig(
+        n=n, base_port=base, lockstep=True, lockstep_hz=50.0, attitude=ATTITUDE, ready_after_s=0.0
+    )
+    fleet = Fleet(cfg, log=lambda _s: None)
     try:
         fleet.run(lambda: False, duration_s=0.5)  # contact: the first answers
         t0 = time.perf_counter()
@@ -88,7 +95,10 @@ def largest_real_time(seconds: float) -> tuple[int, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated seconds a case")
+    ap.add_argument("--attitude", choices=("autopilot", "companion"), default="autopilot")
     args = ap.parse_args()
+    global ATTITUDE
+    ATTITUDE = args.attitude
     rows = [["case", "real-time factor", "target"]]
     rows.append(["7 vehicles, free-running", f"{free_running(7, args.seconds):.1f}x", ">= 10x"])
     rows.append(["7 vehicles, lockstep at 50 Hz, minimal client", f"{lockstep(7, args.seconds):.1f}x", ""])

@@ -282,7 +282,9 @@ def flight(request: pytest.FixtureRequest) -> Iterator[Flight]:
     loss_action = getattr(request, "param", "land")
     base = free_base_port(1)
     client_port = _free_udp_port()
-    with running_fleet(FleetConfig(n=1, personality="px4", base_port=base, speedup=SPEEDUP)) as fleet:
+    with running_fleet(
+        FleetConfig(n=1, personality="px4", base_port=base, speedup=SPEEDUP, ready_after_s=0.0)
+    ) as fleet:
         cfg = CompanionConfig(
             vehicle_url=f"udpin:127.0.0.1:{base}",  # sitl_mock PX4 vehicle 0 sends to base + 0
             listen_url=f"udpout:127.0.0.1:{client_port}",  # the client listens, as fly does for PX4

@@ -48,7 +48,7 @@ class Flight:
 
 def _start(personality: str, folder: Path) -> tuple[subprocess.Popen[str], int]:
     cmd = [sys.executable, "-m", "sitl_mock", "--personality", personality, "--base-port", "auto"]
-    cmd += ["--speedup", str(SPEEDUP), "--onboard-log", str(folder)]
+    cmd += ["--speedup", str(SPEEDUP), "--onboard-log", str(folder), "--ready-after", "0"]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     base = None

@@ -262,7 +262,11 @@ def test_a_log_pymavlink_wrote_while_a_plain_client_flew(tmp_path: Path) -> None
 
     path = tmp_path / "script.tlog"
     base = free_base_port(1, "ardupilot")
-    with running_fleet(FleetConfig(n=1, personality="ardupilot", base_port=base, speedup=4.0)):
+    with running_fleet(
+        FleetConfig(
+            n=1, personality="ardupilot", base_port=base, speedup=4.0, ready_after_s=0.0, attitude="companion"
+        )
+    ):
         c = Client(f"tcp:127.0.0.1:{base}")
         try:
             c.conn.setup_logfile(str(path))

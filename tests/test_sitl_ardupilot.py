@@ -13,9 +13,13 @@ LEVEL = quat_ned(0, 0, 0)
 
 
 @pytest.fixture
-def copter() -> Iterator[Client]:
+def copter(request: pytest.FixtureRequest) -> Iterator[Client]:
+    attitude = getattr(request, "param", "autopilot")
     base = free_base_port(1, "ardupilot")
-    with running_fleet(FleetConfig(n=1, personality="ardupilot", base_port=base, speedup=4.0)):
+    cfg = FleetConfig(
+        n=1, personality="ardupilot", base_port=base, speedup=4.0, ready_after_s=0.0, attitude=attitude
+    )
+    with running_fleet(cfg):
         client = Client(f"tcp:127.0.0.1:{base}")
         hb = client.wait("HEARTBEAT")
         assert hb.autopilot == 3  # MAV_AUTOPILOT_ARDUPILOTMEGA
@@ -39,7 +43,10 @@ def test_guided_attitude_flight_with_guid_options_8(copter: Client) -> None:
     assert c.latest["LOCAL_POSITION_NED"].z == pytest.approx(0.0, abs=0.01)
 
 
+@pytest.mark.parametrize("copter", ["companion"], indirect=True)
 def test_hover_throttle_is_not_what_the_parameter_says(copter: Client) -> None:
+    """The companion path's thrust, linear through the real hover (the autopilot path's own
+    curve is tests/test_sitl_autopilot.py's)."""
     c = copter
     c.conn.mav.param_request_read_send(1, 1, b"MOT_THST_HOVER", -1)
     assert c.wait("PARAM_VALUE", lambda m: m.param_id == "MOT_THST_HOVER").param_value == pytest.approx(0.39)

@@ -80,7 +80,7 @@ def test_spec_syntax() -> None:
 def test_uplink_cut_and_downlink_delay_over_udp() -> None:
     base = free_base_port(1)
     spec = parse_spec("up.cut=2-3;down.delay=0.5", 1)
-    with running_fleet(FleetConfig(n=1, base_port=base, speedup=4.0, faults=spec)):
+    with running_fleet(FleetConfig(n=1, base_port=base, speedup=4.0, faults=spec, ready_after_s=0.0)):
         c = Client(f"udpin:127.0.0.1:{base}")
         stamps = []
         end = time.monotonic() + 1.2  # about 4.8 s simulated
@@ -100,7 +100,9 @@ def test_uplink_cut_and_downlink_delay_over_udp() -> None:
 
 def test_signing_signs_and_rejects_unsigned_wrong_and_replayed() -> None:
     base = free_base_port(1)
-    with running_fleet(FleetConfig(n=1, base_port=base, speedup=2.0, signing_key=KEY)) as fleet:
+    with running_fleet(
+        FleetConfig(n=1, base_port=base, speedup=2.0, signing_key=KEY, ready_after_s=0.0)
+    ) as fleet:
         good = Client(f"udpin:127.0.0.1:{base}")
         good.conn.setup_signing(KEY, sign_outgoing=True)
         hb = good.wait("HEARTBEAT")

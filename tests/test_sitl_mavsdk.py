@@ -52,7 +52,7 @@ def _fly(system: object) -> None:
 
 def test_mavsdk_flies_one_vehicle(sdk: Mavsdk) -> None:
     base = free_base_port(1)
-    with running_fleet(FleetConfig(n=1, base_port=base, speedup=3.0)):
+    with running_fleet(FleetConfig(n=1, base_port=base, speedup=3.0, ready_after_s=0.0)):
         assert int(sdk.add_any_connection(f"udpin://127.0.0.1:{base}")) == 0
         system = sdk.first_autopilot(10.0)
         assert system is not None and system.get_system_id() == 1
@@ -64,7 +64,7 @@ def test_mavsdk_two_vehicles_on_one_connection(sdk: Mavsdk) -> None:
     here); MAVSDK sends each vehicle's setpoints to every remote and the vehicles drop what
     is addressed to another system."""
     base = free_base_port(2)
-    with running_fleet(FleetConfig(n=2, base_port=base, speedup=3.0)) as fleet:
+    with running_fleet(FleetConfig(n=2, base_port=base, speedup=3.0, ready_after_s=0.0)) as fleet:
         assert int(sdk.add_any_connection(f"udpin://127.0.0.1:{base + 10}")) == 0
         _until(lambda: len(sdk.get_systems()) == 2, 10, "two systems")
         systems = sorted(sdk.get_systems(), key=lambda s: s.get_system_id())

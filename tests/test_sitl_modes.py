@@ -19,7 +19,7 @@ from sitl_mock.server import Fleet, FleetConfig
 
 def _px4(**kw: object):
     base = free_base_port(int(kw.get("n", 1)))  # type: ignore[arg-type]
-    return base, running_fleet(FleetConfig(base_port=base, speedup=4.0, **kw))  # type: ignore[arg-type]
+    return base, running_fleet(FleetConfig(base_port=base, speedup=4.0, **{"ready_after_s": 0.0, **kw}))  # type: ignore[arg-type]
 
 
 def test_takeoff_then_position_setpoints() -> None:
@@ -152,7 +152,9 @@ def test_scenario_file_places_the_paper_fleet(tmp_path: Path) -> None:
 
 def test_falling_behind_is_reported() -> None:
     said: list[str] = []
-    fleet = Fleet(FleetConfig(n=3, base_port=free_base_port(3), speedup=1e6), log=said.append)
+    fleet = Fleet(
+        FleetConfig(n=3, base_port=free_base_port(3), speedup=1e6, ready_after_s=0.0), log=said.append
+    )
     try:
         fleet.run(lambda: False, duration_s=10.0)
     finally:

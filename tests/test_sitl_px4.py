@@ -16,7 +16,7 @@ HOVER = 0.5  # MPC_THR_HOVER
 @pytest.fixture
 def px4() -> Iterator[tuple[object, Client]]:
     base = free_base_port(1)
-    with running_fleet(FleetConfig(n=1, base_port=base, speedup=4.0)) as fleet:
+    with running_fleet(FleetConfig(n=1, base_port=base, speedup=4.0, ready_after_s=0.0)) as fleet:
         client = Client(f"udpin:127.0.0.1:{base}")
         client.wait("HEARTBEAT")
         yield fleet, client

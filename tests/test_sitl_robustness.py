@@ -64,7 +64,7 @@ def _mutate(rng: np.random.Generator, p: bytes) -> bytes:
 def test_fuzz_100k_packets_then_it_still_flies() -> None:
     rng = np.random.default_rng(11)
     base = free_base_port(1)
-    fleet = Fleet(FleetConfig(n=1, base_port=base, speedup=4.0), log=lambda _s: None)
+    fleet = Fleet(FleetConfig(n=1, base_port=base, speedup=4.0, ready_after_s=0.0), log=lambda _s: None)
     stop = threading.Event()
     try:
         v = fleet.links[0]
@@ -102,7 +102,7 @@ def test_fuzz_100k_packets_then_it_still_flies() -> None:
 def test_fuzzed_vehicle_keeps_answering_over_udp() -> None:
     rng = np.random.default_rng(12)
     base = free_base_port(1)
-    with running_fleet(FleetConfig(n=1, base_port=base, speedup=2.0)) as fleet:
+    with running_fleet(FleetConfig(n=1, base_port=base, speedup=2.0, ready_after_s=0.0)) as fleet:
         c = Client(f"udpin:127.0.0.1:{base}")
         c.wait("HEARTBEAT")
         port = fleet.links[0].links[0].local[1]
@@ -119,7 +119,14 @@ def _lockstep_flight() -> np.ndarray:
     # Until a client answers, a lockstep fleet runs paced (here at 0.2x, so the client is in
     # before anything happens); from the first answer on it waits for every answer.
     cfg = FleetConfig(
-        n=1, base_port=base, speedup=0.2, lockstep=True, lockstep_hz=50.0, noise_pos_m=0.01, seed=3
+        n=1,
+        base_port=base,
+        speedup=0.2,
+        lockstep=True,
+        lockstep_hz=50.0,
+        noise_pos_m=0.01,
+        seed=3,
+        ready_after_s=0.0,
     )
     traj = []
     with running_fleet(cfg):
@@ -215,7 +222,7 @@ def test_a_runaway_vehicle_does_not_stop_the_fleet() -> None:
     they are clamped; the fleet keeps ticking and the other vehicle keeps reporting."""
     from sitl_mock.autopilot import Setpoint
 
-    fleet = Fleet(FleetConfig(n=2, base_port=free_base_port(2)), log=lambda _s: None)
+    fleet = Fleet(FleetConfig(n=2, base_port=free_base_port(2), ready_after_s=0.0), log=lambda _s: None)
     try:
         ap = fleet.autopilots[0]
         ap.arm(True, True)

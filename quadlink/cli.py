@@ -195,9 +195,9 @@ def _run_fly(args: argparse.Namespace) -> int:
             urls = fleet.urls
         hover = None
         if fleet is not None and scenario.flight.sim is not None:
-            from sitl_mock.autopilot import PERSONALITIES
+            from sitl_mock.autopilot import true_hover
 
-            hover = PERSONALITIES[scenario.flight.sim.personality].true_hover
+            hover = true_hover(scenario.flight.sim.personality, scenario.attitude.loop)
         flight = Flight(scenario, urls, tlog, log, embedded=fleet is not None, known_hover=hover)
         result = flight.run()
     finally:

@@ -117,11 +117,7 @@ def start(s: Scenario, out: Path, progress: Any = None) -> EmbeddedFleet:
     sim = s.flight.sim
     assert sim is not None
     scenario_path = out / "sitl_mock_scenario.yaml"
-    doc = sim_scenario(s)
-    from sitl_mock import scenario as _sc  # TEMPORARY until the autopilot branch lands
-
-    doc = {k: v for k, v in doc.items() if k in _sc._KEYS}
-    scenario_path.write_text(yaml.safe_dump(doc, sort_keys=False), encoding="utf-8")
+    scenario_path.write_text(yaml.safe_dump(sim_scenario(s), sort_keys=False), encoding="utf-8")
     log_path = out / "sitl-mock.log"
     cmd = [
         sys.executable,

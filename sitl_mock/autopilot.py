@@ -30,6 +30,7 @@ from typing import ClassVar
 import numpy as np
 
 from . import frames
+from .motors import ARDU_HOVER, PX4_HOVER
 from .vehicle import ATTITUDE, CLIMB_RATE, IDLE, POSITION, TORQUE
 
 # MAV_RESULT
@@ -158,6 +159,14 @@ class ArduPilot(Personality):
 
 
 PERSONALITIES: dict[str, type[Personality]] = {"px4": PX4, "ardupilot": ArduPilot}
+
+
+def true_hover(personality: str, attitude: str) -> float:
+    """The throttle a vehicle of this personality really hovers at on this attitude path: the
+    calibration a client of an embedded fleet may take as known (the simulator is its own)."""
+    if attitude == "autopilot":
+        return ARDU_HOVER if personality == "ardupilot" else PX4_HOVER
+    return PERSONALITIES[personality].true_hover
 
 
 @dataclass

@@ -65,22 +65,20 @@ class Expected:
 # setpoint takes effect on the simulator's next 4 ms tick, and the 5 % crossing, interpolated
 # between 100 Hz samples on the response's quadratic start, reads up to a few ms early.
 COMPANION = Expected((5, 50), (0.02, 0.12), (5, 30), (0.08, 0.35), (0.01, 0.08), (0.005, 0.06))
-# The real autopilots' rows (DESIGN.md s6), for when sitl_mock's default flies them.
-REAL_ARDUPILOT = Expected((50, 95), (0.26, 0.36), (0, 3), (0.33, 0.47), (0.03, 0.12), (0.09, 0.2))
-REAL_PX4 = Expected((70, 110), (0.26, 0.38), (0, 4), (0.36, 0.52), (0.04, 0.14), (0.09, 0.2))
+# The real autopilots' rows (DESIGN.md s6) within +-25 % on dead time, rise and settling, and
+# overshoot at most 5 %: what sitl_mock's default attitude path must answer like.
+REAL_ARDUPILOT = Expected((45, 100), (0.225, 0.40), (0, 5), (0.28, 0.51), (0.03, 0.12), (0.09, 0.2))
+REAL_PX4 = Expected((60, 120), (0.22, 0.425), (0, 5), (0.30, 0.58), (0.04, 0.14), (0.09, 0.2))
 # (personality, sitl_mock's --attitude, what it must measure)
-CASES = [("px4", "companion", COMPANION), ("ardupilot", "companion", COMPANION)]
+CASES = [
+    ("px4", "autopilot", REAL_PX4),
+    ("ardupilot", "autopilot", REAL_ARDUPILOT),
+    ("px4", "companion", COMPANION),
+]
 
 
 def _attitude_args(attitude: str) -> list[str]:
-    """sitl_mock's --attitude where it has one; today's sitl_mock flies only the companion."""
-    from sitl_mock.cli import build_parser
-
-    if "--attitude" in build_parser()._option_string_actions:
-        return ["--attitude", attitude]
-    if attitude != "companion":
-        pytest.skip(f"this sitl_mock has no --attitude {attitude}")
-    return []
+    return ["--attitude", attitude]
 
 
 # ---------------------------------------------------------------------- processes

@@ -45,7 +45,7 @@ from ..flightlog import TlogWriter
 from ..mavlink import codec, mav
 from ..mavlink.connection import SOURCE_COMPONENT, SOURCE_SYSTEM, Link
 from ..mavlink.session import ARDUPILOT, PX4, Pending, Session
-from .preflight import GUID_OPTIONS_THRUST
+from .preflight import GUID_OPTIONS_THRUST, not_ready
 from .steptest import (
     CONNECT_TIMEOUT_S,
     AxisResult,
@@ -75,6 +75,7 @@ RATE_CHECK_S = 0.5  # vehicle seconds of ATTITUDE the rate check looks at
 STREAM_BEFORE_OFFBOARD_S = 1.2  # PX4 takes OFFBOARD only from a stream older than 1 s
 OFFBOARD_TRIES = 3
 TELEMETRY_TIMEOUT_S = 0.5  # the watch: no ATTITUDE for this long
+READY_TIMEOUT_S = 90.0  # ArduPilot SITL needs 35-40 s for its EKF origin
 ANSWER_TIMEOUT_S = 10.0  # wall seconds for a stream, a parameter, a mode switch to answer
 DISARM_TIMEOUT_S = 120.0
 
@@ -486,6 +487,28 @@ class Characterization:
         if not p.ok:
             raise FlightError(f"{self.where}: {what} refused: {p.error}")
 
+    def _wait_ready(self) -> None:
+        """Arming waits for the vehicle's estimate, as fly's pre-flight does (PX4 says ready
+        with HOME_POSITION and its pre-arm bit, ArduPilot's EKF needs an origin first)."""
+        s = self.session
+        next_note = [0.0]
+
+        def ready() -> bool:
+            lacks = not_ready(s)
+            now = time.monotonic()
+            if lacks and now >= next_note[0]:
+                next_note[0] = now + 5.0
+                s.request_message(mav.MAVLINK_MSG_ID_HOME_POSITION)
+                self.note(f"waiting for its position estimate: {', '.join(lacks)}")
+            return not lacks
+
+        try:
+            self.wait_for("", ready, READY_TIMEOUT_S)
+        except FlightError:
+            raise FlightError(
+                f"{self.where}: not ready to arm after {READY_TIMEOUT_S:g} s: {', '.join(not_ready(s))}"
+            ) from None
+
     def _takeoff(self, alt_m: float) -> None:
         s = self.session
         p = s.telemetry.position
@@ -499,6 +522,7 @@ class Characterization:
                 raise FlightError(
                     f"{self.where}: no HOME_POSITION: PX4 takes the take-off altitude above it"
                 ) from None
+        self._wait_ready()
         if s.autopilot == ARDUPILOT:  # ArduPilot takes off in GUIDED
             self._command("switching to GUIDED", s.set_offboard)
         self._command("arming", lambda: s.arm(True))

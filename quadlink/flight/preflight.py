@@ -15,7 +15,7 @@ from ..errors import FlightError
 from ..frames import geodetic_to_enu
 from ..mavlink import mav
 from ..mavlink.codec import ThrustProfile
-from ..mavlink.session import ARDUPILOT, PX4, Pending
+from ..mavlink.session import ARDUPILOT, PX4, Pending, Session
 from ..mission import travel_time
 from ..trajectory import Trajectory
 from .io import FlightIO
@@ -121,12 +121,12 @@ READY_REPORT_S = 5.0  # wall seconds between the lines saying what the readiness
 _EKF_GOOD = mav.EKF_POS_HORIZ_ABS | mav.EKF_PRED_POS_HORIZ_ABS
 
 
-def not_ready(v: FlightVehicle, need_home: bool = True) -> list[str]:
+def not_ready(session: Session, need_home: bool = True) -> list[str]:
     """What a vehicle still lacks before its position estimate can be flown on (empty: ready).
     ArduPilot sends no LOCAL_POSITION_NED until its EKF has an origin (35-40 s after boot in
     SITL); PX4 streams it before the estimate is valid, and says ready with HOME_POSITION and
     its pre-arm bit (DESIGN.md s8)."""
-    t = v.session.telemetry
+    t = session.telemetry
     lacks = []
     if len(t.position_stamps) < 2:
         lacks.append("no LOCAL_POSITION_NED yet")
@@ -157,7 +157,7 @@ def wait_ready(io: FlightIO, timeout_s: float, need_home: bool = True) -> None:
 
     def ready() -> bool:
         nonlocal next_report, next_ask
-        waiting = [(v, not_ready(v, need_home)) for v in io.vehicles]
+        waiting = [(v, not_ready(v.session, need_home)) for v in io.vehicles]
         waiting = [(v, lacks) for v, lacks in waiting if lacks]
         now = time.monotonic()
         if waiting and now >= next_ask:
@@ -175,12 +175,12 @@ def wait_ready(io: FlightIO, timeout_s: float, need_home: bool = True) -> None:
         io.wait_for("", ready, timeout_s, poll_s=0.02)
     except FlightError:
         what = "; ".join(
-            f"{where(v)}: {', '.join(lacks)}" for v in io.vehicles if (lacks := not_ready(v, need_home))
+            f"{where(v)}: {', '.join(lacks)}" for v in io.vehicles if (lacks := not_ready(v.session, need_home))
         )
         texts = [
             f"{v.name}: {v.session.statustext[-1]}"
             for v in io.vehicles
-            if not_ready(v) and v.session.statustext
+            if not_ready(v.session, need_home) and v.session.statustext
         ]
         said = f" (last said: {'; '.join(texts)})" if texts else ""
         raise FlightError(f"not ready after {timeout_s:g} s (timeouts.preflight_s): {what}{said}") from None

@@ -387,11 +387,18 @@ class Fleet:
     def _pace(self) -> None:
         wall0, t0 = self._anchor
         target = wall0 + (self.t - t0) / self.cfg.speedup
+        polled = False
         while True:
             now = time.perf_counter()
             if now >= target:
                 break
             self._poll(min(target - now, 0.005))
+            polled = True
+        if not polled and self.cfg.lockstep:
+            # Behind real time there is no time left to wait in, but a lockstep fleet reads its
+            # links nowhere else until it is engaged: without this, nobody is heard (a loaded
+            # machine left every client's first commands unanswered).
+            self._poll(0.0)
         behind = time.perf_counter() - target
         if behind > 0.1:
             if time.perf_counter() - self.behind_reported > 5.0:

@@ -23,7 +23,8 @@ from sitl_mock.scenario import _KEYS as _FLEET_KEYS
 from sitl_mock.scenario import load as load_fleet_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
-CONFIGS = sorted((ROOT / "configs").glob("*.yaml"))
+# quadlink's configs (configs/sitl-mock-*.yaml are sitl_mock scenarios, fuzzed as those below)
+CONFIGS = sorted(p for p in (ROOT / "configs").glob("*.yaml") if not p.name.startswith("sitl-mock"))
 FORMATION = (ROOT / "configs" / "formation.yaml").read_text(encoding="utf-8")
 PX4 = (ROOT / "configs" / "px4-sitl.yaml").read_text(encoding="utf-8")
 HANG_S = 30.0  # a hang detector only: every one of these answers in about a second
@@ -34,6 +35,15 @@ def _laughs(key: str) -> str:
     lines = ['a0: &a0 ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
     lines += [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 9) + "]" for i in range(1, 10)]
     return "\n".join(lines) + f"\n{key}: *a9\n"
+
+
+def _line_of(doc: str, text: str) -> int:
+    """The 1-based line of doc where text first appears."""
+    return next(n for n, line in enumerate(doc.splitlines(), 1) if text in line)
+
+
+def _lines(doc: str) -> int:
+    return len(doc.splitlines())
 
 
 def _edit(text: str, old: str, new: str) -> str:
@@ -112,7 +122,11 @@ BAD_CONFIGS: list[tuple[str, Callable[[], str | bytes], tuple[str, ...]]] = [
     (
         "duplicate-key",
         lambda: _edit(FORMATION, "duration_s: 100", "duration_s: 20") + "\nduration_s: 2000\n",
-        ("duration_s", "given twice", "lines 11 and 59"),
+        (
+            "duration_s",
+            "given twice",
+            f"lines {_line_of(FORMATION, 'duration_s:')} and {_lines(FORMATION) + 2}",
+        ),
     ),
     ("bool-key", lambda: FORMATION.replace("flight:\n", "flight:\n  on: 1\n"), ("flight", "not text")),
     (

@@ -175,7 +175,9 @@ def wait_ready(io: FlightIO, timeout_s: float, need_home: bool = True) -> None:
         io.wait_for("", ready, timeout_s, poll_s=0.02)
     except FlightError:
         what = "; ".join(
-            f"{where(v)}: {', '.join(lacks)}" for v in io.vehicles if (lacks := not_ready(v.session, need_home))
+            f"{where(v)}: {', '.join(lacks)}"
+            for v in io.vehicles
+            if (lacks := not_ready(v.session, need_home))
         )
         texts = [
             f"{v.name}: {v.session.statustext[-1]}"

@@ -133,6 +133,7 @@ class WorldRecord:
     join_s: float = 0.0  # ... over this long (quadlink.mission.Join), with its rate
     join_rate_enu_m_s: Array = field(default_factory=lambda: np.zeros(3))
     heading: tuple[float, float, float] | None = None  # the leader's (start, end or NaN, rate) [rad]
+    frame_yaw_rad: float | None = None  # the slots' frame; None: the leader's measured yaw (older logs)
 
 
 @dataclass

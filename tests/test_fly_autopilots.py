@@ -15,6 +15,7 @@ from typing import Any
 
 import pytest
 
+from quadlink import cli
 from tests.flyhelp import fly, formation_config
 from tests.sitlfleet import ROOT, fly_subprocess, pointed_at, sitl_fleet
 
@@ -74,3 +75,36 @@ def test_the_papers_gains_on_autopilots_are_not_ok_and_named(tmp_path: Path) -> 
     assert out and doc["verdict"] is not None and all(name in doc["verdict"] for name in set(out))
     followers = {n for n in out if n.startswith("follower")}
     assert len(followers) >= 3, doc["verdict"]
+
+
+def test_a_fleet_facing_north_turns_to_the_configured_yaw_without_a_swing(tmp_path: Path) -> None:
+    """The embedded vehicles boot facing north while the reference says east: the mission
+    starts from the leader's heading and turns at a bounded rate, the slots turning with it;
+    the replay of its log rebuilds the same errors and, with the same gains, the same setpoints."""
+    cfg = formation_config(
+        tmp_path, sim={"heading_deg": 0.0}, disturbances={"preset": "none"}, flight={"start": "takeoff"}
+    )
+    code, doc = fly(cfg, tmp_path / "run", duration=14)
+    assert code == 0, doc.get("verdict")
+    for name, v in doc["vehicles"].items():
+        assert v["mission"]["start_transient_m"] <= START_TRANSIENT_M, (name, v["mission"])
+        assert v["mission"]["max_tilt_join_deg"] <= TILT_AFTER_JOIN_DEG, (name, v["mission"])
+    (tmp_path / "same.yaml").write_text("gains: paper\n")
+    out = tmp_path / "replay"
+    argv = [
+        "replay",
+        str(tmp_path / "run" / "flight.tlog"),
+        "--config",
+        str(cfg),
+        "--out",
+        str(out),
+        "--quiet",
+    ]
+    assert cli.main([*argv, "--what-if", str(tmp_path / "same.yaml")]) == 0
+    replayed = json.loads((out / "metrics.json").read_text())
+    for name, v in doc["vehicles"].items():
+        assert replayed["vehicles"][name]["steady_mean_norm_m"] == pytest.approx(
+            v["steady_mean_norm_m"], abs=1e-9
+        )
+    for name, w in replayed["what_if"]["vehicles"].items():
+        assert max(w["max_abs_rad"]) < 2e-7, (name, w)  # yaw included: the turn is rebuilt

@@ -21,8 +21,14 @@ SAME_HEADING_RAD = math.radians(0.5)  # a configured yaw this close is flown as 
 
 @dataclass(frozen=True)
 class MissionPlan:
-    reference: MissionReference  # the leader's, its join included
-    joins: tuple[Join, ...] = field(default_factory=tuple)  # the followers', by formation slot
+    """reference: the leader's, its join included; joins: the followers', by formation slot;
+    frame_yaw_rad: the yaw the slots are laid out by (Eq. 53-55's heading frame): the
+    configured yaw, or without one the leader's heading at mission start. The slots do not
+    turn with the leader's start turn: a follower standing where the config puts it stays."""
+
+    reference: MissionReference
+    joins: tuple[Join, ...] = field(default_factory=tuple)
+    frame_yaw_rad: float = 0.0
 
     @property
     def join_s(self) -> float:
@@ -61,8 +67,9 @@ def plan_mission(
     f = s.flight
     head = heading(s, leader_yaw)
     base = MissionReference(s.reference, head)
+    frame = float(s.reference(np.array([0.0])).yaw[0]) if s.reference_yaw_given else leader_yaw
     if leader is None:
-        return MissionPlan(base)
+        return MissionPlan(base, (), frame)
     start = base(np.array([0.0]))
 
     def join(err: Array, err_rate: Array) -> Join:
@@ -78,12 +85,12 @@ def plan_mission(
         e, e_dot = formation_error(
             leader.pos.reshape(1, 3),
             leader.vel.reshape(1, 3),
-            np.array([leader.yaw]),
-            np.array([leader.yaw_rate]),
+            np.array([frame]),
+            np.array([0.0]),
             d[0, slot].reshape(1, 3),
             dd[0, slot].reshape(1, 3),
             k.pos.reshape(1, 3),
             k.vel.reshape(1, 3),
         )
         joins.append(join(e[0], e_dot[0]))
-    return MissionPlan(MissionReference(s.reference, head, leader_join), tuple(joins))
+    return MissionPlan(MissionReference(s.reference, head, leader_join), tuple(joins), frame)

@@ -295,7 +295,11 @@ def place_in_world(io: FlightIO, s: Scenario, timeout_s: float, spawn_origins: b
 
 
 def checks(
-    io: FlightIO, s: Scenario, starts: dict[str, np.ndarray], reference: Trajectory | None = None
+    io: FlightIO,
+    s: Scenario,
+    starts: dict[str, np.ndarray],
+    reference: Trajectory | None = None,
+    frame_yaw: float | None = None,
 ) -> list[Check]:
     """Telemetry fresh, position valid, battery, ground, the formation's geometry (flown on
     ``reference``, the mission's: the configured one turned to the leader's heading)."""
@@ -333,16 +337,19 @@ def checks(
                     f"{gap:.2f} m from where the formation starts it ({how}; at most {MAX_JOIN_M:g} m)",
                 )
             )
-    out += formation_checks(s, reference)
+    out += formation_checks(s, reference, frame_yaw)
     return out
 
 
-def desired_positions(s: Scenario, t: np.ndarray, reference: Trajectory | None = None) -> np.ndarray:
+def desired_positions(
+    s: Scenario, t: np.ndarray, reference: Trajectory | None = None, frame_yaw: float | None = None
+) -> np.ndarray:
     """Where the formation puts every vehicle (T, n, 3), leader first, over times t; the slots
-    turned by the reference's yaw (what the leader is asked to hold)."""
+    turned by frame_yaw (the mission plan's), else by the reference's yaw."""
     ref = (reference or s.reference)(t)
     d, _ = s.formation.offsets(t)
-    c, sn = np.cos(ref.yaw), np.sin(ref.yaw)
+    yaw = ref.yaw if frame_yaw is None else np.full(t.shape, frame_yaw)
+    c, sn = np.cos(yaw), np.sin(yaw)
     world = np.empty_like(d)
     world[..., 0] = c[:, None] * d[..., 0] - sn[:, None] * d[..., 1]
     world[..., 1] = sn[:, None] * d[..., 0] + c[:, None] * d[..., 1]
@@ -353,11 +360,13 @@ def desired_positions(s: Scenario, t: np.ndarray, reference: Trajectory | None =
     return out
 
 
-def formation_checks(s: Scenario, reference: Trajectory | None = None) -> list[Check]:
-    """Desired positions over the whole mission: pairwise separation and the geofence. The
-    leader's yaw is taken as the reference's (it is what the leader is asked to hold)."""
+def formation_checks(
+    s: Scenario, reference: Trajectory | None = None, frame_yaw: float | None = None
+) -> list[Check]:
+    """Desired positions over the whole mission: pairwise separation and the geofence, the
+    slots in the mission's frame (without a flight: the reference's yaw)."""
     t = np.arange(0.0, s.duration_s + 1e-9, 0.1)
-    pos = desired_positions(s, t, reference)
+    pos = desired_positions(s, t, reference, frame_yaw)
     lim = s.limits
     closest = math.inf
     for i, j in itertools.combinations(range(pos.shape[1]), 2):

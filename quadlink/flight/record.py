@@ -69,7 +69,12 @@ def leader_errors(
 
 
 def follower_errors(
-    s: Scenario, leader: Track, track: Track, slot: int, join: Join | None = None
+    s: Scenario,
+    leader: Track,
+    track: Track,
+    slot: int,
+    join: Join | None = None,
+    frame_yaw: float | None = None,
 ) -> tuple[Array, Array, NDArray[np.int64]]:
     """(t (k,), formation error (k, 3), which of the follower's ticks they are (k,)) against
     the leader's newest report at or before each tick, carried to it at its velocity; join:
@@ -84,7 +89,7 @@ def follower_errors(
     t, j = t[keep], j[keep]
     dt = (t - lt[j])[:, None]
     lead_pos = np.array(leader.pos)[j] + np.array(leader.vel)[j] * dt
-    yaw = np.array(leader.yaw)[j]
+    yaw = np.array(leader.yaw)[j] if frame_yaw is None else np.full(j.shape, frame_yaw)
     off = s.formation.offsets(t)[0][:, slot]
     rotated = offsets_in_world(off, yaw)
     err: Array = lead_pos + rotated - np.array(track.pos)[keep]
@@ -104,6 +109,7 @@ def metrics_document(
     slots: list[int] | None = None,
     reference: Trajectory | None = None,
     joins: list[Join] | None = None,
+    frame_yaw: float | None = None,
 ) -> dict[str, Any]:
     """tracks: the leader's first, then the followers' in formation-slot order (or each
     vehicle's slot in ``slots``, the leader's unused: a replay may miss a vehicle).
@@ -127,7 +133,8 @@ def metrics_document(
             rows: NDArray[np.int64] = np.arange(t.size)
         else:
             slot = slots[i] if slots is not None else i - 1
-            t, err, rows = follower_errors(s, lead, tr, slot, joins[i] if joins is not None else None)
+            join = joins[i] if joins is not None else None
+            t, err, rows = follower_errors(s, lead, tr, slot, join, frame_yaw)
         if t.size < 2:
             vehicles[name] = {"role": role, "samples": int(t.size)}
             continue

@@ -28,7 +28,6 @@ from ..mavlink import codec, mav
 from ..mavlink.connection import Link
 from ..mavlink.session import PX4, Session
 from ..mission import Join
-from ..trajectory import Trajectory
 from . import preflight
 from .control import FollowerTick, Kinematics, OuterLoop, followers_step, joining
 from .failsafe import Bounds, Landing, divergence, landing_done, landing_targets, predicted, setpoint_problem
@@ -49,6 +48,7 @@ WALL_LOSS_S = 1.0  # no telemetry this long on the loop's own clock: lost, whate
 LAND_RETRY_S = 1.0  # the land command again, until the vehicle is seen disarmed
 LOST_LAND_WAIT_S = 10.0  # how long the end waits for vehicles that stay lost
 LEADER_WAIT_S = 0.003  # wall time a follower's tick may wait for the leader's same-time state
+LOCKSTEP_LEADER_WAIT_S = 0.03  # ... when a lockstep simulator sends it with theirs (unless lost)
 OFFSET_SAMPLES = 64
 
 # phases
@@ -116,6 +116,17 @@ class Flight(FlightIO):
         lim = s.limits
         top = lim.geofence_max_enu_m[2] if lim.geofence_max_enu_m is not None else 120.0
         self._bounds = Bounds(lim.max_error_m, lim.max_speed_m_s, lim.max_altitude_m or top)
+        # In lockstep the leader's report of the same stamp is sure to come (it is sent with
+        # the followers'): wait for it longer than on a real link, so that a busy machine
+        # cannot change which leader state a follower's tick uses (and a replay can rebuild it)
+        lockstep = embedded and s.flight.sim is not None and s.flight.sim.lockstep
+        self._leader_wait_s = LOCKSTEP_LEADER_WAIT_S if lockstep else LEADER_WAIT_S
+        # A lockstep simulator may hold everyone's telemetry while it waits for an answer
+        self._wall_loss_s = WALL_LOSS_S + (
+            s.flight.sim.lockstep_timeout_s
+            if embedded and s.flight.sim is not None and s.flight.sim.lockstep
+            else 0.0
+        )
         self.gain_planner = GainPlanner(s)
         self._gain_notes: dict[str, str] = {}
         self.plan = plan_mission(s, self._ref_shift(), 0.0)  # replaced at mission start
@@ -175,8 +186,8 @@ class Flight(FlightIO):
             v.loop = OuterLoop(v.role, gains, limits, v.profile.weight_n)
             v.loop.warm_up()
         plan = self._preflight_plan()
-        start = self._start_positions(plan.reference)
-        checks += preflight.checks(self, s, start, plan.reference)
+        start = self._start_positions(plan)
+        checks += preflight.checks(self, s, start, plan.reference, plan.frame_yaw_rad)
         failed = [c for c in checks if not c.ok]
         for c in checks:
             self.log(f"  {'PASS' if c.ok else 'FAIL'}  {c.name}: {c.detail}")
@@ -202,13 +213,13 @@ class Flight(FlightIO):
         if took > 2.0:
             self.log(f"quadlink fly: control kernels compiled in {took:.0f} s (cached for the next run)")
 
-    def _start_positions(self, reference: Trajectory) -> dict[str, np.ndarray]:
-        pos = preflight.desired_positions(self.s, np.array([0.0]), reference)[0]
+    def _start_positions(self, plan: MissionPlan) -> dict[str, np.ndarray]:
+        pos = preflight.desired_positions(self.s, np.array([0.0]), plan.reference, plan.frame_yaw_rad)[0]
         return {v.name: pos[v.index] for v in self.vehicles}
 
     def _preflight_plan(self) -> MissionPlan:
-        """The mission as it would start now: the slots turned by the leader's heading, as
-        the flight will turn them (its measured yaw), so that the checks see what is flown."""
+        """The mission as it would start now, its slots in the frame the flight will use, so
+        that the checks see what is flown."""
         a = self.leader.session.telemetry.attitude
         yaw = float(a.euler_enu_flu[2]) if a is not None else 0.0
         return plan_mission(self.s, self._ref_shift(), yaw)
@@ -328,6 +339,8 @@ class Flight(FlightIO):
             join.duration_s,
             *heading,
             *join.rate_enu_m_s,
+            self.plan.frame_yaw_rad,
+            1.0,  # frame_given: this log lays its slots out by frame_yaw_rad
         ]
         self.log_message(codec.world_record(v.index, self.t0_ms, values))
 
@@ -441,7 +454,7 @@ class Flight(FlightIO):
             return False
         if v.pending_since is None:
             v.pending_since = wall
-        return wall - v.pending_since < LEADER_WAIT_S
+        return wall - v.pending_since < self._leader_wait_s
 
     def _on_telemetry(self, v: FlightVehicle) -> None:
         s = v.session
@@ -602,6 +615,7 @@ class Flight(FlightIO):
         leader = self._leader_at(t_act)
         if leader is None:
             return
+        leader = replace(leader, yaw=self.plan.frame_yaw_rad, yaw_rate=0.0)  # the slots' frame
         d, dd = self._offsets(t_act)
         slot = self._slot(v)
         state = joining(state, self.plan.follower_join(slot), t_act)
@@ -723,7 +737,7 @@ class Flight(FlightIO):
             return np.full(3, math.nan)
         off = self._offsets(k.t)[0][0, self._slot(v)]
         join, _ = self.plan.follower_join(self._slot(v)).at(np.array([k.t]))
-        return lk.pos + offsets_in_world(off, lk.yaw) + join[0]
+        return lk.pos + offsets_in_world(off, self.plan.frame_yaw_rad) + join[0]
 
     def _maybe_timesync(self, v: FlightVehicle, stamp_ms: int) -> None:
         due = self._next_timesync.get(v.index, -math.inf)
@@ -792,9 +806,10 @@ class Flight(FlightIO):
         p = v.session.telemetry.position
         newest = self._mission_time(v, p.stamp_ms) if p is not None else v.kin.t
         age = now - max(v.kin.t, newest)
-        # ... and on the loop's own clock: a fleet that died stops the vehicles' clocks too
-        silent = self.alive_s - v.rx_alive_s
-        if silent > max(timeout, WALL_LOSS_S):
+        # ... and on the loop's own clock when the whole fleet is silent: a fleet that died
+        # (or a network gone) stops the vehicles' clocks with it, so vehicle time cannot tell
+        silent = self.alive_s - max(x.rx_alive_s for x in self.vehicles)
+        if silent > max(timeout, self._wall_loss_s):
             age = max(age, silent)
         if v.state != LOST and age > timeout:
             v.state, v.lost_at_s = LOST, now
@@ -1006,6 +1021,7 @@ class Flight(FlightIO):
             None,
             self.plan.reference,
             joins,
+            self.plan.frame_yaw_rad,
         )
         diverged = any(
             max(v.get("max_abs_m", [0.0])) > self.s.metrics.diverge_error_m for v in doc["vehicles"].values()

@@ -80,6 +80,8 @@ WORLD_FIELDS = (
     "join_vx_m_s",
     "join_vy_m_s",
     "join_vz_m_s",
+    "frame_yaw_rad",  # the slots' frame (quadlink.flight.plan) ...
+    "frame_given",  # ... 1: logged (before it, 0: the leader's measured yaw was the frame)
 )
 
 

@@ -23,6 +23,9 @@ SOURCE_SYSTEM = 255  # a ground station's system id, as QGroundControl and MAVSD
 SOURCE_COMPONENT = 191  # MAV_COMP_ID_ONBOARD_COMPUTER: an offboard controller
 
 
+RCVBUF_BYTES = 4 << 20
+
+
 class Link:
     """A pymavlink connection, drained without blocking, recorded in a ``TlogWriter``."""
 
@@ -37,6 +40,12 @@ class Link:
         self.url = url
         self.tlog = tlog
         self.conn = _open(url, connect_timeout_s)
+        port = getattr(self.conn, "port", None)
+        if isinstance(port, socket.socket):
+            # Room for a fleet's bursts (a simulator ahead of real time before it is paced,
+            # a stall of ours): a full buffer drops the newest packets, a command's answer too.
+            with contextlib.suppress(OSError):
+                port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
         self.conn.mav.robust_parsing = True
         self.conn.mav.set_send_callback(self._sent)
         if signing_key is not None:

@@ -33,6 +33,7 @@ PX4_AUTO_MAIN, PX4_LAND_SUB, PX4_TAKEOFF_SUB, PX4_LOITER_SUB = 4, 6, 2, 3
 AP_GUIDED, AP_LOITER, AP_LAND, AP_GUIDED_NOGPS = 4, 5, 9, 20
 COMMAND_RETRY_S = 0.5  # as MAVSDK: a command unanswered for 0.5 s is sent again ...
 COMMAND_TRIES = 4  # ... up to 4 times in all
+SETUP_TRIES = 10  # stream set-up, with the vehicle's heartbeats already in: 5 s of patience
 
 
 @dataclass
@@ -43,6 +44,7 @@ class Pending:
     message: Any
     sent_wall: float
     tries: int = 1
+    max_tries: int = 4  # COMMAND_TRIES, or more where the vehicle is known to be alive
     done: bool = False
     ok: bool = False
     result: int | None = None  # MAV_RESULT of a command
@@ -359,7 +361,7 @@ class Session:
         for p in self._pending:
             if p.done or wall - p.sent_wall < COMMAND_RETRY_S:
                 continue
-            if p.tries >= COMMAND_TRIES:
+            if p.tries >= p.max_tries:
                 p.resolve(False, f"{p.what}: no answer after {p.tries} tries")
                 continue
             p.tries += 1
@@ -369,17 +371,17 @@ class Session:
             self.link.send(p.message)
         self._pending = [p for p in self._pending if not p.done]
 
-    def _request(self, what: str, message: Any) -> Pending:
-        p = Pending(what, message, time.monotonic())
+    def _request(self, what: str, message: Any, tries: int = COMMAND_TRIES) -> Pending:
+        p = Pending(what, message, time.monotonic(), max_tries=tries)
         self._pending = [q for q in self._pending if q.what != what]  # a newer request replaces
         self._pending.append(p)
         self.link.send(message)
         return p
 
-    def command(self, command: int, *params: float) -> Pending:
+    def command(self, command: int, *params: float, tries: int = COMMAND_TRIES) -> Pending:
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
         msg = mav.MAVLink_command_long_message(self.sysid, 1, command, 0, *p[:7])
-        return self._request(f"command {command}", msg)
+        return self._request(f"command {command}", msg, tries)
 
     def arm(self, on: bool = True, force: bool = False) -> Pending:
         return self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if on else 0.0, 21196.0 if force else 0.0)
@@ -410,7 +412,10 @@ class Session:
         return self.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
 
     def set_message_interval(self, msg_id: int, hz: float) -> Pending:
-        return self.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz)
+        # Asked before the streams are slowed to the control rate: the vehicle's default
+        # streams (a simulator running ahead of real time: many times over) can overflow the
+        # socket and take the answer with them, so it is asked more patiently than a command.
+        return self.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / hz, tries=SETUP_TRIES)
 
     def request_message(self, msg_id: int) -> Pending:
         return self.command(mav.MAV_CMD_REQUEST_MESSAGE, msg_id)

@@ -322,9 +322,10 @@ def _take_signals(q: QuadlinkRecords, c: Columns) -> None:
 def _take_world(q: QuadlinkRecords, c: Columns) -> None:
     for i, data in zip(c.fields["array_id"], c.fields["data"], strict=True):
         v = join_float64(data[: 2 * len(WORLD_FIELDS)])
+        f = {name: float(x) for name, x in zip(WORLD_FIELDS, v, strict=True)}
         heading = None
-        if math.isfinite(v[12]) and v[14] > 0.0:
-            heading = (float(v[12]), float(v[13]), float(v[14]))
+        if math.isfinite(f["yaw_start_rad"]) and f["yaw_rate_rad_s"] > 0.0:
+            heading = (f["yaw_start_rad"], f["yaw_end_rad"], f["yaw_rate_rad_s"])
         q.world[int(i)] = WorldRecord(
             v[0:3].copy(),
             float(v[3]),
@@ -335,4 +336,5 @@ def _take_world(q: QuadlinkRecords, c: Columns) -> None:
             join_s=float(v[10]),
             join_rate_enu_m_s=v[14:17].copy(),
             heading=heading,
+            frame_yaw_rad=f["frame_yaw_rad"] if f["frame_given"] == 1.0 else None,
         )

@@ -203,7 +203,7 @@ def _errors(f: Flight, s: Scenario | None, m: Member) -> tuple[np.ndarray, np.nd
             np.array([0.0, 0.0, s.flight.takeoff_altitude_m]) if s.flight.start == "takeoff" else np.zeros(3)
         )
         return leader_errors(s, m.track, shift, f.reference(s))
-    t, err, _rows = follower_errors(s, f.members[0].track, m.track, m.index - 1, m.join)
+    t, err, _rows = follower_errors(s, f.members[0].track, m.track, m.index - 1, m.join, f.frame_yaw)
     return t, err
 
 

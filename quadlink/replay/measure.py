@@ -39,7 +39,17 @@ def metrics(f: Flight, s: Scenario | None) -> dict[str, Any]:
         tracks = [m.track for m in f.members]
         joins = [m.join for m in f.members]
         doc = metrics_document(
-            s, names, roles, tracks, extra, f.scenario_offset_s, shift, slots, f.reference(s), joins
+            s,
+            names,
+            roles,
+            tracks,
+            extra,
+            f.scenario_offset_s,
+            shift,
+            slots,
+            f.reference(s),
+            joins,
+            f.frame_yaw,
         )
         doc["diverged"] = any(
             max(v.get("max_abs_m", [0.0])) > s.metrics.diverge_error_m for v in doc["vehicles"].values()

@@ -64,6 +64,7 @@ class Flight:
     scenario_offset_s: float = 0.0
     alignment_s: float | None = None  # other logs with a config: the fitted shift of mission time 0
     heading: Heading | None = None  # quadlink logs: the mission's heading (None: the reference's yaw)
+    frame_yaw: float | None = None  # quadlink logs: the slots' frame (None: the leader's measured yaw)
 
     def reference(self, s: Scenario) -> Trajectory:
         """What the leader was asked to fly: the config's reference with the flight's heading
@@ -134,6 +135,8 @@ def _ours(flog: FlightLog, q: QuadlinkRecords, s: Scenario | None) -> Flight:
     if lead_world is not None and lead_world.heading is not None:
         start, end, rate = lead_world.heading
         f.heading = Heading(start, None if math.isnan(end) else end, rate)
+    if lead_world is not None:
+        f.frame_yaw = lead_world.frame_yaw_rad
     if s is not None:
         _check_reference(f, q, s)
     if members and members[0].tick_log_t.size:

@@ -16,7 +16,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -206,6 +206,8 @@ def _pass(f: Flight, s: Scenario, states: list[_State], ticks: list[_Tick], shif
         if lead is None or lead_kin is None:
             continue  # no leader in the log (its record lost): nothing to follow
         leader = lead_kin.predicted(t_act, lead.schedule)
+        if f.frame_yaw is not None:  # the slots' frame the flight used
+            leader = replace(leader, yaw=f.frame_yaw, yaw_rate=0.0)
         d, dd = s.formation.offsets(np.array([t_act]))
         slot = st.m.index - 1
         state = joining(state, st.m.join, t_act)

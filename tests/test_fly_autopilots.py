@@ -69,7 +69,7 @@ def test_the_papers_gains_on_autopilots_are_not_ok_and_named(tmp_path: Path) -> 
         disturbances={"preset": "none"},
         limits={"formation_tolerance_m": 0.1, "leader_tolerance_m": 0.1},
     )
-    code, doc = fly(cfg, tmp_path / "run", duration=20)
+    code, doc = fly(cfg, tmp_path / "run", duration=12)
     assert code == 1
     out = [e["vehicle"] for e in doc["events"] if e["what"].startswith(("out of tolerance", "oscillating"))]
     assert out and doc["verdict"] is not None and all(name in doc["verdict"] for name in set(out))

@@ -22,7 +22,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from . import modes
 from .codec import Attitude, Geodetic, Position, attitude_of, global_of, home_of, position_of
 from .connection import Link, command_name, result_name
-from .trust import RESET_SAMPLES, SenderTracks, StampTrack, implausible_attitude, implausible_position
+from .trust import PositionGate, SenderTracks, StampTrack, implausible_attitude
 
 PX4, ARDUPILOT = "px4", "ardupilot"
 AUTOPILOTS = {mav.MAV_AUTOPILOT_PX4: PX4, mav.MAV_AUTOPILOT_ARDUPILOTMEGA: ARDUPILOT}
@@ -32,7 +32,8 @@ PX4_OFFBOARD_MAIN = 6
 PX4_AUTO_MAIN, PX4_LAND_SUB, PX4_TAKEOFF_SUB, PX4_LOITER_SUB = 4, 6, 2, 3
 AP_GUIDED, AP_LOITER, AP_LAND, AP_GUIDED_NOGPS = 4, 5, 9, 20
 COMMAND_RETRY_S = 0.5  # as MAVSDK: a command unanswered for 0.5 s is sent again ...
-COMMAND_TRIES = 4  # ... up to 4 times in all
+# ... up to 6 times in all: MAVSDK's 4 fail one command in 800 on a link losing 10 % each way
+COMMAND_TRIES = 6
 SETUP_TRIES = 10  # stream set-up, with the vehicle's heartbeats already in: 5 s of patience
 
 
@@ -44,7 +45,7 @@ class Pending:
     message: Any
     sent_wall: float
     tries: int = 1
-    max_tries: int = 4  # COMMAND_TRIES, or more where the vehicle is known to be alive
+    max_tries: int = COMMAND_TRIES  # or more where the vehicle is known to be alive
     done: bool = False
     ok: bool = False
     result: int | None = None  # MAV_RESULT of a command
@@ -121,8 +122,7 @@ class Session:
         self.conflict = False
         self.heartbeats: deque[Heartbeat] = deque(maxlen=4)  # the newest few, oldest first
         self._stamps = {"position": StampTrack(), "attitude": StampTrack()}
-        self._believed: tuple[float, Any, Any] | None = None  # (t [s], pos, vel) last believed
-        self._refused_run: list[tuple[float, Any, Any]] = []  # refused positions agreeing
+        self._positions = PositionGate()
         self._senders: dict[tuple[int, int], SenderTracks] = {}
         self._alerted: dict[str, float] = {}
 
@@ -240,7 +240,7 @@ class Session:
             return None
         if verdict == "reboot" and not self.rebooted:
             self.rebooted = True
-            self._believed = None
+            self._positions.forget()
             self.alert("reboot", f"rebooted: its clock went back to {raw_ms / 1000.0:.1f} s", wall, 1e9)
         return stamp
 
@@ -249,30 +249,18 @@ class Session:
         if stamp is None:
             return
         p = position_of(m)
-        t = stamp * 1e-3
-        why = implausible_position(p.pos_local_enu, p.vel_enu, self._believed, t)
-        if why and not self._estimator_reset(t, p, wall):
+        verdict, why = self._positions.judge(stamp * 1e-3, p.pos_local_enu, p.vel_enu)
+        if verdict == "refuse":
             self._refuse("LOCAL_POSITION_NED", why, wall)
             return
-        self._believed = (t, p.pos_local_enu, p.vel_enu)
+        if verdict == "reset":
+            text = "its position estimate jumped and held: taken as an estimator reset"
+            self.alert("reset", text, wall, 1.0)
         p = Position(stamp, p.pos_local_enu, p.vel_enu)
         self.telemetry.position = p
         self.telemetry.position_wall = wall
         self.telemetry.position_stamps.append(p.stamp_ms)
         self.new_position = True
-
-    def _estimator_reset(self, t: float, p: Position, wall: float) -> bool:
-        """Refused positions that keep agreeing with one another for RESET_SAMPLES samples
-        are an estimator that reset its position (a GPS glitch healed), not a spike."""
-        run = self._refused_run
-        if run and implausible_position(p.pos_local_enu, p.vel_enu, run[-1], t):
-            run.clear()
-        run.append((t, p.pos_local_enu, p.vel_enu))
-        if len(run) < RESET_SAMPLES or implausible_position(p.pos_local_enu, p.vel_enu, None, t):
-            return False
-        run.clear()
-        self.alert("reset", "its position estimate jumped and held: taken as an estimator reset", wall, 1.0)
-        return True
 
     def _attitude(self, m: Any, wall: float) -> None:
         q = (m.q1, m.q2, m.q3, m.q4) if m.get_type() == "ATTITUDE_QUATERNION" else None

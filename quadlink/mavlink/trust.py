@@ -5,9 +5,13 @@
   confirms the new timeline; then it is a reboot, or a link that came back. One bad stamp
   thus moves no clock.
 * ``implausible_position`` / ``implausible_attitude``: non-finite numbers, values beyond a
-  quadrotor's physics (positions beyond 100 km of the origin, 100 m/s, 60 m/s^2 between two
-  samples, a position that jumps away from where its velocity carried it, a quaternion far
-  from unit length, 35 rad/s of body rate).
+  quadrotor's physics (positions beyond 100 km of the origin, 100 m/s, a velocity change
+  beyond 100 m/s^2 plus a touchdown's 3 m/s between two samples, a position that jumps away
+  from where its velocity carried it, a quaternion far from unit length, 35 rad/s of body
+  rate).
+* ``PositionGate``: one stream of positions judged in order against the last believed one;
+  refused positions that keep agreeing with one another are an estimator reset, taken. The
+  flight loop and the replay both judge through it, so a replay takes what the flight took.
 * ``SenderTracks``: MAVLink's per-sender sequence numbers. One talker counts up by one a
   packet (losses skip ahead, a late packet steps back once); two talkers with one system id
   interleave two counters, which shows as two tracks that both keep growing.
@@ -29,7 +33,8 @@ WRAP_MS = 1 << 32  # time_boot_ms is a uint32 of milliseconds: it wraps after 49
 JUMP_MS = 2000  # a stamp further than this from the last one is a jump, to be confirmed
 POSITION_MAX_M = 1e5
 SPEED_MAX_M_S = 100.0
-ACCEL_MAX_M_S2 = 100.0  # between two samples: beyond a quadrotor in flight (a skid on landing is less)
+ACCEL_MAX_M_S2 = 100.0  # between two samples: beyond a quadrotor in flight ...
+TOUCHDOWN_M_S = 3.0  # ... plus a fall stopped by the ground within one sample (a hard landing)
 JUMP_SLACK_M = 0.5  # a position may land this far (plus 10 m/s x dt) from where its velocity took it
 QUAT_NORM_TOL = 0.05
 RATE_MAX_RAD_S = 35.0  # 2000 deg/s: a gyro's full scale
@@ -103,9 +108,9 @@ def implausible_position(pos: Array, vel: Array, prev: tuple[float, Array, Array
     dt = t_s - t0
     if not 0.0 < dt <= 0.5:
         return ""  # too far apart to compare: the limits above are all there is
-    accel = float(np.linalg.norm(vel - v0)) / dt
-    if accel > ACCEL_MAX_M_S2:
-        return f"{accel:.3g} m/s^2 since the last sample"
+    dv = float(np.linalg.norm(vel - v0))
+    if dv > ACCEL_MAX_M_S2 * dt + TOUCHDOWN_M_S:
+        return f"a velocity change of {dv:.3g} m/s in {dt * 1e3:.0f} ms"
     miss = float(np.linalg.norm(pos - (p0 + 0.5 * (v0 + vel) * dt)))
     if miss > JUMP_SLACK_M + 10.0 * dt:
         return f"a jump of {miss:.3g} m from where its velocity took it"
@@ -123,6 +128,40 @@ def implausible_attitude(q: tuple[float, float, float, float] | None, rates: Arr
     if float(np.max(np.abs(rates))) > RATE_MAX_RAD_S:
         return f"a body rate of {float(np.max(np.abs(rates))):.3g} rad/s"
     return ""
+
+
+@dataclass
+class PositionGate:
+    """One position stream's judge: ``judge(t, pos, vel)`` -> (verdict, why), verdict
+    ``take``, ``reset`` (refused positions that agreed with one another for RESET_SAMPLES
+    samples: an estimator that reset its position, a GPS glitch healed; taken) or ``refuse``."""
+
+    believed: tuple[float, Array, Array] | None = None  # (t [s], pos, vel) last taken
+    refused_run: list[tuple[float, Array, Array]] = field(default_factory=list)
+
+    def judge(self, t_s: float, pos: Array, vel: Array) -> tuple[str, str]:
+        why = implausible_position(pos, vel, self.believed, t_s)
+        verdict = "take"
+        if why:
+            verdict = "reset" if self._reset(t_s, pos, vel) else "refuse"
+        if verdict != "refuse":
+            self.believed = (t_s, pos, vel)
+        return verdict, why
+
+    def _reset(self, t_s: float, pos: Array, vel: Array) -> bool:
+        run = self.refused_run
+        if run and implausible_position(pos, vel, run[-1], t_s):
+            run.clear()
+        run.append((t_s, pos, vel))
+        if len(run) < RESET_SAMPLES or implausible_position(pos, vel, None, t_s):
+            return False
+        run.clear()
+        return True
+
+    def forget(self) -> None:
+        """A new timeline (a reboot): nothing before it to compare with."""
+        self.believed = None
+        self.refused_run.clear()
 
 
 @dataclass

@@ -20,11 +20,12 @@ from numpy.typing import NDArray
 from ..config import Scenario
 from ..errors import QuadlinkError
 from ..flight.record import Track
-from ..flightdata import FlightLog, QuadlinkRecords, VehicleLog
+from ..flightdata import FlightLog, Kinematic, QuadlinkRecords, VehicleLog
 from ..formation import offsets_in_world
 from ..frames import geodetic_to_enu
 from ..mavlink.codec import SIGNAL_FIELDS
 from ..mavlink.modes import follows_setpoints_name
+from ..mavlink.trust import PositionGate, StampTrack
 from ..mission import Heading, Join, MissionReference
 from ..trajectory import Trajectory
 
@@ -52,6 +53,14 @@ class Member:
     kin_rows: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     track: Track = field(default_factory=Track)
     join: Join = field(default_factory=Join)  # its path to its place at mission start (quadlink logs)
+    _taken: NDArray[np.int64] | None = None
+
+    @property
+    def pos_rows(self) -> NDArray[np.int64]:
+        """The rows of log.kinematic the flight loop took (``taken_positions``)."""
+        if self._taken is None:
+            self._taken = taken_positions(self.log.kinematic)
+        return self._taken
 
 
 @dataclass
@@ -84,7 +93,7 @@ class Flight:
         if self.t0_ms is None or m is None or m.log.kinematic.t_s.size < 2:
             return t - self.t0_log_s
         kin = m.log.kinematic
-        rows = accepted(kin.stamp_ms, strict=True)
+        rows = m.pos_rows
         lt = np.maximum.accumulate(kin.t_s[rows])
         stamp = np.interp(t, lt, kin.stamp_ms[rows])
         stamp = np.where(t < lt[0], kin.stamp_ms[rows[0]] + (t - lt[0]) * 1e3, stamp)
@@ -201,7 +210,7 @@ def _ticks(m: Member, q: QuadlinkRecords, t0_ms: float) -> None:
         seq, stamp, eta = sent.seq[mission], sent.stamp_ms[mission], sent.euler_enu_flu[mission]
         flag = np.zeros(seq.size, dtype=np.int64)
         m.track.flags_known = False
-    pos_rows = accepted(kin.stamp_ms, strict=True)
+    pos_rows = m.pos_rows
     att_rows = accepted(att.stamp_ms, strict=False)
     jp = np.searchsorted(kin.seq[pos_rows], seq) - 1
     ja = np.searchsorted(att.seq[att_rows], seq) - 1
@@ -231,6 +240,27 @@ def _ticks(m: Member, q: QuadlinkRecords, t0_ms: float) -> None:
             int(flags[k]),
             att_err[k],
         )
+
+
+def taken_positions(kin: Kinematic) -> NDArray[np.int64]:
+    """The position reports the flight loop took, judged in the order they came as the
+    session judges them (``mavlink.trust``): a new stamp on the stream's clock, then a
+    position a quadrotor can have. Without stamps: every report."""
+    n = kin.stamp_ms.size
+    if n == 0 or not np.all(np.isfinite(kin.stamp_ms)):
+        return np.arange(n, dtype=np.int64)
+    track, gate, rebooted = StampTrack(), PositionGate(), False
+    keep = []
+    for i in range(n):
+        verdict, u = track.accept(int(kin.stamp_ms[i]))
+        if verdict in ("old", "held"):
+            continue
+        if verdict == "reboot" and not rebooted:
+            rebooted = True
+            gate.forget()
+        if gate.judge(u * 1e-3, kin.pos_local_enu[i], kin.vel_enu[i])[0] != "refuse":
+            keep.append(i)
+    return np.asarray(keep, dtype=np.int64)
 
 
 def accepted(stamp_ms: Array, strict: bool) -> NDArray[np.int64]:
@@ -480,7 +510,7 @@ def _all_samples(f: Flight, m: Member, lo: float, hi: float) -> None:
     keep = np.nonzero((kin.t_s >= lo) & (kin.t_s < hi))[0]
     if kin.stamp_ms.size and np.all(np.isfinite(kin.stamp_ms)):
         # one report per stamp: a ground station logging two links logs each twice
-        keep = np.intersect1d(keep, accepted(kin.stamp_ms, strict=True))
+        keep = np.intersect1d(keep, m.pos_rows)
     if keep.size == 0:
         return
     if att.t_s.size:

@@ -117,7 +117,7 @@ def _state(m: Member, s: Scenario, gains: GainSet, default_hover: float) -> _Sta
     loop = OuterLoop(m.role, gains, limits, weight)
     loop.warm_up()
     st = _State(m, loop, profile)
-    st.pos_rows = accepted(m.log.kinematic.stamp_ms, strict=True)
+    st.pos_rows = m.pos_rows
     st.att_rows = accepted(m.log.attitude.stamp_ms, strict=False)
     if m.log.kinematic.seq.size:
         st.pos_seq = m.log.kinematic.seq[st.pos_rows]

@@ -19,6 +19,7 @@ from quadlink.control.gain_rule import (
     ResponseModel,
     assess,
     derive,
+    derived_ismc,
     ismc_pid,
     loop_margins,
     rise_pid,
@@ -78,7 +79,7 @@ def test_derived_gains_meet_the_rule(autopilot: str, delay: float) -> None:
             for g in GAIN_ERRORS:
                 assert loop_margins(pid, r.axis(j), total, g).phase_margin_deg >= ROBUST_PHASE_MARGIN_DEG
     # and they are the smallest slow-down that does: 5 % less fails somewhere
-    faster = slowed_ismc(PAPER.formation, d.kappa_formation / 1.05)
+    faster = derived_ismc(PAPER.formation, d.kappa_formation / 1.05)
     ok = [
         loop_margins(ismc_pid(faster, j), r.axis(j), total).phase_margin_deg >= PHASE_MARGIN_DEG
         for j in range(3)
@@ -131,3 +132,16 @@ def test_the_adaptive_rate_of_one_is_the_papers_law_bit_for_bit() -> None:
         half.update(0.02 * i, e, ed, np.zeros(1))
         ref.update(0.02 * i, e, ed, np.zeros(1))
     assert np.allclose(half.p_hat, 0.5 * ref.p_hat)
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_the_derived_ismc_keeps_the_papers_integral_time(autopilot: str) -> None:
+    """Slowed by kappa^2 with the rest, the adaptive term would take an hour to cancel a steady
+    load at kappa ~ 17; the derived law keeps the paper's Kp / Ki (about 15 s) on every axis."""
+    d = derive(PAPER, DEFAULT_RESPONSES[autopilot], 0.02, PERIOD, MASS)
+    assert np.all(d.kappa_formation > 4.0)
+    for j in range(3):
+        paper, derived = ismc_pid(PAPER.formation, j), ismc_pid(d.gains.formation, j)
+        plain = ismc_pid(slowed_ismc(PAPER.formation, d.kappa_formation), j)
+        assert derived.kp / derived.ki == pytest.approx(paper.kp / paper.ki, rel=1e-9)
+        assert plain.kp / plain.ki > 4.0 * paper.kp / paper.ki  # what plain slowing would give

@@ -18,6 +18,11 @@ the paper's outer gains then limit-cycle at the tilt limit. The rule here:
   every gain of dimension 1/s^n is divided by kappa^n (ISMC: mu, k, c, eps by kappa, the
   adaptive rate by kappa^2; RISE: Ks + 1, lambda, sigma by kappa, beta by kappa^2). With an
   ideal inner loop the closed loop is the paper's, kappa times slower.
+* **The integral kept.** The ISMC's adaptive term cancels a steady load (a hover throttle a
+  percent off, the centripetal pull of a turning formation) with the paper's integral time,
+  Kp / Ki ~ 15 s, whatever kappa: slowed by kappa^2 with the rest it would take an hour at
+  kappa 16, and the follower would sit a steady load / Kp off its slot all mission. Its zero
+  stays far below any crossover (0.067 rad/s), so it costs about a degree of phase.
 * **The rule.** kappa is the smallest >= 1 whose loop, on the vehicle's model, has a phase
   margin of at least ``PHASE_MARGIN_DEG`` and a gain margin of at least ``GAIN_MARGIN`` at
   the nominal thrust calibration, and still ``ROBUST_PHASE_MARGIN_DEG`` with the loop gain
@@ -181,6 +186,24 @@ def slowed_ismc(g: IsmcGains, kappa: Array) -> IsmcGains:
     return IsmcGains(g.mu / kappa, g.k / kappa, g.c / kappa, g.eps / kappa, g.adapt / kappa**2)
 
 
+def derived_ismc(g: IsmcGains, kappa: Array) -> IsmcGains:
+    """The ISMC slowed by kappa, its integral time (Kp / Ki of the linearised law) kept at
+    g's: the adaptive rate raised (never lowered) until the integral's zero is g's again."""
+    slow = slowed_ismc(g, kappa)
+    adapt = slow.adapt.copy()
+    for j in range(3):
+        zero = _integral_zero(ismc_pid(g, j))
+        mu, ce = float(slow.mu[j]), float(slow.k[j] + slow.c[j] + slow.eps[j])
+        if mu > 2.0 * zero:  # else the surface itself is as slow as the integral: leave it
+            adapt[j] = max(adapt[j], zero * mu * ce / (mu - zero))
+    return replace(slow, adapt=adapt)
+
+
+def _integral_zero(pid: Pid) -> float:
+    """Ki / Kp [rad/s]: where the integral stops acting."""
+    return pid.ki / pid.kp if pid.kp > 0.0 else 0.0
+
+
 def slowed_rise(g: RiseGains, kappa: Array) -> RiseGains:
     """The position RISE time-scaled by kappa (3,): Ks + 1 scales, so Ks may go below 0."""
     return RiseGains(g.lam / kappa, g.sigma / kappa, (g.ks + 1.0) / kappa - 1.0, g.beta / kappa**2)
@@ -234,9 +257,9 @@ def derive(
         kp[j] = _kappa(
             lambda k, j=j: rise_pid(slowed_rise(base.position, np.full(3, k)), j, mass_kg), model, delay
         )
-        kf[j] = _kappa(lambda k, j=j: ismc_pid(slowed_ismc(base.formation, np.full(3, k)), j), model, delay)
+        kf[j] = _kappa(lambda k, j=j: ismc_pid(derived_ismc(base.formation, np.full(3, k)), j), model, delay)
     position = slowed_rise(base.position, kp)
-    formation = slowed_ismc(base.formation, kf)
+    formation = derived_ismc(base.formation, kf)
     mp = tuple(loop_margins(rise_pid(position, j, mass_kg), response.axis(j), delay) for j in range(3))
     mf = tuple(loop_margins(ismc_pid(formation, j), response.axis(j), delay) for j in range(3))
     return Derivation(

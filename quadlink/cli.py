@@ -107,7 +107,8 @@ def _run_sim(args: argparse.Namespace) -> int:
 
 
 def _load_flight_config(path: str, duration: float | None) -> Any:
-    from .config import check_flyable, load_scenario, with_duration
+    """The scenario, checked for flight, and its signing keys (warnings printed)."""
+    from .config import check_flyable, load_scenario, signing_keys, with_duration
 
     scenario = load_scenario(path)
     if duration is not None:
@@ -121,13 +122,16 @@ def _load_flight_config(path: str, duration: float | None) -> Any:
             parse_spec(sim.faults, len(scenario.vehicles))
         except FaultSpecError as exc:
             raise QuadlinkError(f"{scenario.source}: sim.faults: {exc}") from None
-    return scenario
+    keys = signing_keys(scenario)
+    for line in keys.warnings:
+        print(f"quadlink: {line}", file=sys.stderr)
+    return scenario, keys
 
 
 def _run_check(args: argparse.Namespace) -> int:
     from .flight.preflight import formation_checks
 
-    scenario = _load_flight_config(args.config, None)
+    scenario, keys = _load_flight_config(args.config, None)
     checks = formation_checks(scenario)
     for c in checks:
         print(f"  {'PASS' if c.ok else 'FAIL'}  {c.name}: {c.detail}")
@@ -138,9 +142,11 @@ def _run_check(args: argparse.Namespace) -> int:
     where = (
         f"sim: embedded ({sim.personality}{', lockstep' if sim.lockstep else ''})" if sim else "real links"
     )
+    signed = sum(k is not None for k in keys.by_vehicle.values())
     print(
         f"{scenario.source}: OK: {len(scenario.vehicles)} vehicles, {scenario.duration_s:g} s at "
-        f"{scenario.rates.outer_hz:g} Hz, gains {scenario.gains_profile}, {where}"
+        f"{scenario.rates.outer_hz:g} Hz, gains {scenario.gains_profile}, {where}, "
+        f"{f'{signed} of {len(keys.by_vehicle)} links signed' if signed else 'links unsigned'}"
     )
     return EXIT_OK
 
@@ -154,7 +160,7 @@ def _run_fly(args: argparse.Namespace) -> int:
     from .flightlog import TlogWriter
     from .metrics import format_table, summary_rows
 
-    scenario = _load_flight_config(args.config, args.duration)
+    scenario, keys = _load_flight_config(args.config, args.duration)
     out = (
         Path(args.out)
         if args.out
@@ -191,14 +197,16 @@ def _run_fly(args: argparse.Namespace) -> int:
                 f"quadlink fly: starting the embedded sitl_mock fleet ({sim.personality}, "
                 f"{'lockstep' if sim.lockstep else f'{sim.speedup:g}x'})"
             )
-            fleet = embedded.start(scenario, out, log)
+            fleet = embedded.start(scenario, out, log, signing_key_file=scenario.flight.signing_key_file)
             urls = fleet.urls
         hover = None
         if fleet is not None and scenario.flight.sim is not None:
             from sitl_mock.autopilot import true_hover
 
             hover = true_hover(scenario.flight.sim.personality, scenario.attitude.loop)
-        flight = Flight(scenario, urls, tlog, log, embedded=fleet is not None, known_hover=hover)
+        flight = Flight(
+            scenario, urls, tlog, log, embedded=fleet is not None, known_hover=hover, keys=keys.by_vehicle
+        )
         result = flight.run()
     finally:
         tlog.close()

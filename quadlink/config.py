@@ -28,7 +28,7 @@ from .control.ismc import IsmcGains
 from .control.pd import PdGains
 from .control.rise import RiseGains
 from .errors import QuadlinkError
-from .flightconfig import MAX_STREAM_HZ, FlightConfig, read_flight, url_problem
+from .flightconfig import MAX_STREAM_HZ, FlightConfig, key_file_path, read_flight, read_key_file, url_problem
 from .formation import Formation, RotatingPolygon, StaticOffsets, slot_positions
 from .trajectory import Circle, Figure8, Line, Trajectory, Waypoints
 from .yamlfile import read_yaml
@@ -133,6 +133,7 @@ class VehicleConfig:
     origin_enu_m: Vec3 | None = None  # world position of its local origin (world.frame: offsets)
     sysid: int | None = None  # None: whichever autopilot answers on the link
     attitude_model: ResponseModel | None = None  # its own response (characterize), over attitude.model
+    signing_key_file: str | None = None  # its own signing key, over links.signing.key_file
 
 
 @dataclass(frozen=True)
@@ -641,6 +642,7 @@ def _vehicle(node: _Node, name: str, role: str, spawn: Vec3) -> VehicleConfig:
         origin_enu_m=origin,
         sysid=sysid,
         attitude_model=_response(node, "attitude_model"),
+        signing_key_file=key_file_path(node, "signing_key_file") if node.has("signing_key_file") else None,
     )
 
 
@@ -739,6 +741,11 @@ def check_flyable(s: Scenario) -> None:
                 f"{src}: vehicles[{i}].url: not used with sim: embedded "
                 "(the simulator's ports are chosen at run time)"
             )
+        if sim is not None and v.signing_key_file is not None:
+            raise QuadlinkError(
+                f"{src}: vehicles[{i}].signing_key_file: not used with sim: embedded "
+                "(the embedded fleet signs with links.signing.key_file)"
+            )
         if s.flight.world_frame == "offsets" and sim is None and v.origin_enu_m is None:
             raise QuadlinkError(
                 f"{src}: vehicles[{i}].origin_enu_m: required with world.frame: offsets "
@@ -757,6 +764,42 @@ def check_flyable(s: Scenario) -> None:
                 f"{src}: rates.outer_hz: expected a rate that divides 250 Hz evenly in lockstep "
                 f"(50, 125, 250), got {s.rates.outer_hz:g}"
             )
+
+
+@dataclass(frozen=True)
+class SigningKeys:
+    """Each vehicle's MAVLink 2 signing key (None: unsigned), read from the config's key files,
+    and the warnings their reading gave. Its repr shows which vehicles sign, never a key."""
+
+    by_vehicle: Mapping[str, bytes | None] = field(repr=False)
+    fleet: bytes | None = field(default=None, repr=False)  # links.signing's (the embedded fleet's)
+    warnings: tuple[str, ...] = ()
+
+    def __repr__(self) -> str:
+        signed = sorted(k for k, v in self.by_vehicle.items() if v is not None)
+        return f"SigningKeys(signed={signed})"
+
+
+def signing_keys(s: Scenario) -> SigningKeys:
+    """Read every key file the config names (links.signing.key_file, vehicles[].signing_key_file);
+    a QuadlinkError naming the config file and key for a file missing, unreadable or malformed."""
+    cache: dict[str, tuple[bytes, str | None]] = {}
+    warnings: list[str] = []
+
+    def read(key: str, path: str) -> bytes:
+        if path not in cache:
+            cache[path] = read_key_file(s.source, key, path)
+            if cache[path][1] is not None:
+                warnings.append(cache[path][1])  # type: ignore[arg-type]
+        return cache[path][0]
+
+    fleet_path = s.flight.signing_key_file
+    fleet = read("links.signing.key_file", fleet_path) if fleet_path is not None else None
+    by_vehicle: dict[str, bytes | None] = {}
+    for i, v in enumerate(s.vehicles):
+        own = v.signing_key_file
+        by_vehicle[v.name] = read(f"vehicles[{i}].signing_key_file", own) if own is not None else fleet
+    return SigningKeys(by_vehicle, fleet, tuple(warnings))
 
 
 def load_scenario(

@@ -112,8 +112,9 @@ def sim_scenario(s: Scenario) -> dict[str, Any]:
     }
 
 
-def start(s: Scenario, out: Path, progress: Any = None) -> EmbeddedFleet:
-    """Start the fleet and wait until its ports are open."""
+def start(s: Scenario, out: Path, progress: Any = None, signing_key_file: str | None = None) -> EmbeddedFleet:
+    """Start the fleet and wait until its ports are open. signing_key_file: the fleet signs
+    with the key in it (its path goes on the command line, never the key)."""
     sim = s.flight.sim
     assert sim is not None
     scenario_path = out / "sitl_mock_scenario.yaml"
@@ -140,6 +141,8 @@ def start(s: Scenario, out: Path, progress: Any = None) -> EmbeddedFleet:
     ]
     if sim.lockstep:
         cmd.append("--lockstep")
+    if signing_key_file is not None:
+        cmd += ["--signing-key-file", str(Path(signing_key_file).resolve())]
     if sim.onboard_log:
         cmd += ["--onboard-log", str(out / "onboard")]  # the vehicles' own logs, as autopilots keep them
     log = open(log_path, "wb", buffering=0)  # noqa: SIM115 - the child writes it; closed below

@@ -13,13 +13,19 @@ Keys, every one optional::
                speedup: 10, faults: "loss=0.1,delay=0.02", seed: 1, companion: rise,
                lockstep_timeout_s: 3.0, ready_after_s: 0, heading_deg: null}
     logging:  {dir: runs, signals: true, status_hz: 4}
+    links:    {signing: {key_file: fleet.key}}  # MAVLink 2 signing key of every link
+              # (a vehicle's own: vehicles[].signing_key_file); relative to the config's folder
 """
 
 from __future__ import annotations
 
+import os
+import stat
 from dataclasses import dataclass
+from pathlib import Path
 
 from ._confignode import Node, show
+from .errors import QuadlinkError
 
 MAX_STREAM_HZ = 250.0  # the fastest telemetry PX4, ArduPilot and sitl_mock stream on request
 MAX_WAIT_S = 3600.0  # any timeout or hold: longer is a typo, and a wait that long looks like a hang
@@ -81,6 +87,7 @@ class FlightConfig:
     hold_s: float = 5.0
     battery_min_pct: float = 20.0
     sim: SimConfig | None = None
+    signing_key_file: str | None = None  # links.signing.key_file, resolved against the config's folder
     log_dir: str = "runs"
     signals: bool = True
     status_hz: float = 4.0
@@ -136,6 +143,7 @@ def read_flight(root: Node) -> FlightConfig:
     signals = lg.boolean("signals", True)
     status_hz = lg.number("status_hz", 4.0, minimum=0.0, maximum=100.0)
     lg.finish()
+    key_file = _links(root)
     return FlightConfig(
         start=start,
         takeoff_altitude_m=takeoff_alt,
@@ -157,6 +165,7 @@ def read_flight(root: Node) -> FlightConfig:
         hold_s=hold_s,
         battery_min_pct=battery,
         sim=_sim(root),
+        signing_key_file=key_file,
         log_dir=log_dir,
         signals=signals,
         status_hz=status_hz,
@@ -195,3 +204,80 @@ def _sim(root: Node) -> SimConfig | None:
         )
     s.finish()
     return cfg if mode == "embedded" else None
+
+
+KEY_FILE_MAX_BYTES = 4096  # a key file is 64 hex digits and a newline
+KEY_HEX_DIGITS = 64
+KEY_HINT = (
+    '64 hexadecimal digits (a 32-byte MAVLink 2 signing key, e.g. from python -c "import secrets; '
+    'print(secrets.token_hex(32))")'
+)
+
+
+def _links(root: Node) -> str | None:
+    links = root.child("links")
+    sg = links.child("signing")
+    if "key" in sg.data or "secret_key" in sg.data:
+        bad = "key" if "key" in sg.data else "secret_key"
+        sg.fail(sg.key(bad), "not the key itself in the config: put it in a file and give key_file: PATH")
+    path = key_file_path(sg, "key_file") if sg.has("key_file") else None
+    sg.finish()
+    links.finish()
+    return path
+
+
+def key_file_path(node: Node, name: str) -> str:
+    """A key file's path as given (text), resolved against the config file's folder."""
+    text = node.string(name, max_len=1000)
+    path = Path(os.path.expanduser(text))
+    if not path.is_absolute():
+        # "<config>": a mapping that came from no file: relative to the working folder
+        base = Path() if node.source.startswith("<") or not node.source else Path(node.source).parent
+        path = base / path
+    return str(path)
+
+
+def read_key_file(source: str, key: str, path: str) -> tuple[bytes, str | None]:
+    """(the key, a warning or None) of the key file at path; a QuadlinkError naming the config
+    file, its key and what was expected otherwise. The file's text never goes into a message."""
+    where = f"{source}: {key}: {path}"
+    try:
+        info = os.stat(path)
+        if not stat.S_ISREG(info.st_mode):
+            raise QuadlinkError(f"{where}: cannot read the key file: not a regular file; expected {KEY_HINT}")
+        with open(path, "rb") as f:
+            raw = f.read(KEY_FILE_MAX_BYTES + 1)
+    except OSError as exc:
+        raise QuadlinkError(
+            f"{where}: cannot read the key file: {exc.strerror or exc}; expected a file of {KEY_HINT}"
+        ) from None
+    try:
+        digits = raw.decode("ascii").strip()
+    except UnicodeDecodeError:
+        digits = None
+    got = _key_text_problem(raw, digits)
+    if got is not None:
+        raise QuadlinkError(f"{where}: expected {KEY_HINT} and nothing else, got {got}")
+    assert digits is not None
+    warning = None
+    if info.st_mode & 0o077:
+        warning = (
+            f"{where}: warning: the signing key file is readable by others (mode "
+            f"{stat.S_IMODE(info.st_mode):04o}): chmod 600 it"
+        )
+    return bytes.fromhex(digits), warning
+
+
+def _key_text_problem(raw: bytes, digits: str | None) -> str | None:
+    """What a key file holds instead of a key (never the text itself), or None."""
+    if len(raw) > KEY_FILE_MAX_BYTES:
+        return f"more than {KEY_FILE_MAX_BYTES} bytes"
+    if digits is None:
+        return "bytes that are not ASCII text"
+    if not digits:
+        return "an empty file"
+    if len(digits) != KEY_HEX_DIGITS:
+        return f"{len(digits)} characters"
+    if any(c not in "0123456789abcdefABCDEF" for c in digits):
+        return "64 characters that are not all hexadecimal digits"
+    return None

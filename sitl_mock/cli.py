@@ -36,6 +36,11 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--host", default="127.0.0.1", help="address to bind (default loopback only)")
     ap.add_argument("--signing-key", metavar="HEX", help="MAVLink 2 signing key, 64 hex digits")
     ap.add_argument(
+        "--signing-key-file",
+        metavar="FILE",
+        help="the signing key from a file of 64 hex digits (off the command line, which others can read)",
+    )
+    ap.add_argument(
         "--faults", metavar="SPEC", help="e.g. loss=0.1,delay=0.02,jitter=0.01 (see sitl_mock.faults)"
     )
     ap.add_argument(
@@ -94,6 +99,28 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _signing_key(args: argparse.Namespace) -> bytes | None:
+    if args.signing_key and args.signing_key_file:
+        raise QuadlinkError("--signing-key, --signing-key-file: expected one of the two")
+    text, what = args.signing_key, "--signing-key"
+    if args.signing_key_file:
+        what = f"--signing-key-file {args.signing_key_file}"
+        try:
+            with open(args.signing_key_file, "rb") as f:
+                text = f.read(4097).decode("ascii", errors="replace").strip()
+        except OSError as exc:
+            raise QuadlinkError(f"{what}: cannot read it: {exc.strerror or exc}") from None
+    if not text:
+        return None
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        raise QuadlinkError(f"{what}: expected 64 hexadecimal digits") from None
+    if len(key) != 32:
+        raise QuadlinkError(f"{what}: expected 32 bytes (64 hex digits), got {len(key)}")
+    return key
+
+
 def config_from_args(args: argparse.Namespace) -> Any:
     from .scenario import load
     from .server import FleetConfig
@@ -116,14 +143,7 @@ def config_from_args(args: argparse.Namespace) -> Any:
         )
     if not args.speedup > 0:
         raise QuadlinkError(f"--speedup: expected a factor > 0, got {args.speedup}")
-    key = None
-    if args.signing_key:
-        try:
-            key = bytes.fromhex(args.signing_key)
-        except ValueError:
-            raise QuadlinkError("--signing-key: expected 64 hexadecimal digits") from None
-        if len(key) != 32:
-            raise QuadlinkError(f"--signing-key: expected 32 bytes (64 hex digits), got {len(key)}")
+    key = _signing_key(args)
     faults = None
     if spec:
         try:

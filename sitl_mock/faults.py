@@ -7,6 +7,8 @@ and seed give the same faults.
 
 Spec (``--faults`` or a scenario's ``faults``), e.g.
 ``loss=0.1,delay=0.02,jitter=0.01,dup=0.01,reorder=0.05,corrupt=0.001,cut=30-35``;
+``rekey=T`` switches a signing vehicle's key at time T (on the cut windows' clock) to another:
+``up.`` it signs with it, ``down.`` it checks what it receives with it, both without a prefix;
 prefix keys with ``up.`` (vehicle -> client) or ``down.`` (client -> vehicle) for one
 direction, and select vehicles with ``@1,3:`` before the list (``@1:cut=10-15``).
 """
@@ -28,10 +30,12 @@ class Faults:
     reorder: float = 0.0  # probability a packet is held back one extra delay
     corrupt: float = 0.0  # probability one byte of a packet is flipped
     cuts: tuple[tuple[float, float], ...] = ()  # [start, end) windows of simulated time
+    rekey: float | None = None  # from this simulated time on, another signing key
 
     @property
     def active(self) -> bool:
-        return self != Faults()
+        """Anything done to the packets themselves (a rekey is done by the vehicle)."""
+        return replace(self, rekey=None) != Faults()
 
     def cut_at(self, t: float) -> bool:
         return any(a <= t < b for a, b in self.cuts)
@@ -46,6 +50,11 @@ class FaultSpecError(ValueError):
 
 def _apply(f: Faults, key: str, value: str) -> Faults:
     try:
+        if key == "rekey":
+            t = float(value)
+            if not 0.0 <= t < 1e9:
+                raise FaultSpecError(f"rekey={value}: expected a time >= 0 s")
+            return replace(f, rekey=t)
         if key == "cut":
             a, b = (float(x) for x in value.split("-", 1))
             if not b > a:
@@ -62,7 +71,7 @@ def _apply(f: Faults, key: str, value: str) -> Faults:
             raise FaultSpecError(f"{key}={value}: expected seconds in [0, 10]")
     else:
         raise FaultSpecError(
-            f"unknown fault {key!r} (known: loss, delay, jitter, dup, reorder, corrupt, cut)"
+            f"unknown fault {key!r} (known: loss, delay, jitter, dup, reorder, corrupt, cut, rekey)"
         )
     return replace(f, **{key: number})  # type: ignore[arg-type]
 
@@ -110,6 +119,11 @@ class FaultyPipe:
     # Where cut windows count from: 0 (boot), a scenario's start, or None (not started: no
     # cuts yet). The fleet moves it with its disturbances' clock.
     cut_origin: float | None = 0.0
+
+    def rekeyed_at(self, t: float) -> bool:
+        """A ``rekey`` fault's time has come (on the cut windows' clock)."""
+        r = self.faults.rekey
+        return r is not None and self.cut_origin is not None and t - self.cut_origin >= r
 
     def push(self, t: float, data: bytes) -> None:
         f = self.faults

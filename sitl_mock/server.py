@@ -24,7 +24,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from quadlink.control.gains import PAPER
 from quadlink.errors import QuadlinkError
 
-from . import frames
+from . import frames, signing
 from .attitude import PATH_ARDUPILOT, PATH_COMPANION, PATH_PX4, new_path, nominal_thrust_ratio
 from .autopilot import (
     ACCEPTED,
@@ -153,7 +153,30 @@ class Counters:
     bad_data: int = 0  # bad CRC, truncated, unknown message id, bad or missing signature
     not_for_us: int = 0
     nonsense: int = 0  # decoded, but values out of range (NaN quaternion, thrust > 1, ...)
-    signature_rejected: int = 0
+    signature_rejected: int = 0  # refused by signing.Signer: unsigned, another key, replayed, too old
+    refused: dict[str, int] = field(default_factory=dict)  # ... by verdict
+
+
+class _Signing(mav.MAVLinkSigning):  # type: ignore[misc]
+    """pymavlink signs what the vehicle sends with our timestamp (signing.Signer's)."""
+
+    def __init__(self, signer: signing.Signer) -> None:
+        super().__init__()
+        self.signer = signer
+        self.secret_key = signer.key
+        self.link_id = 1
+        self.sign_outgoing = True
+
+    @property  # type: ignore[override]
+    def timestamp(self) -> int:
+        signer = getattr(self, "signer", None)
+        return signer.outgoing() if signer is not None else 0
+
+    @timestamp.setter
+    def timestamp(self, value: int) -> None:
+        signer = getattr(self, "signer", None)
+        if signer is not None:
+            signer.used(value)  # sign_packet: the one sent plus one
 
 
 class VehicleLink:
@@ -162,14 +185,22 @@ class VehicleLink:
     def __init__(self, fleet: Fleet, i: int) -> None:
         cfg = fleet.cfg
         self.sysid = i + 1
+        self.key = cfg.signing_key
         self.sink = _Sink()
         self.mav = mav.MAVLink(self.sink, srcSystem=self.sysid, srcComponent=1)
         self.mav.robust_parsing = True
+        # Outgoing: pymavlink signs with signing.Signer's timestamp. Incoming: signing.Signer
+        # judges every packet, signature first; pymavlink's own check (which records a
+        # stream's timestamp before it verifies) is replaced.
+        self.signer: signing.Signer | None = None
+        self.checker: signing.Signer | None = None
         if cfg.signing_key is not None:
-            self.mav.signing.secret_key = cfg.signing_key
-            self.mav.signing.link_id = 1
-            self.mav.signing.sign_outgoing = True
-            self.mav.signing.timestamp = int(time.time() - 1420070400) * 100000
+            self.signer = signing.Signer(cfg.signing_key)
+            self.checker = self.signer
+            self.mav.signing = _Signing(self.signer)
+            self.mav.check_signature = self._check_signature
+            self.mav.signing.allow_unsigned_callback = self._unsigned
+        self._judged = False
         listen, remote = cfg.endpoint_ports(i)
         self.links: list[UdpLink | TcpServerLink]
         self.datagrams = cfg.personality != "ardupilot"
@@ -213,32 +244,66 @@ class VehicleLink:
             self.mav.buf_index = 0
             self.mav.expected_length = mav.HEADER_LEN_V1 + 2
             self.mav.have_prefix_error = False
-        before = self.mav.signing.reject_count if self.mav.signing.secret_key else 0
         msgs = self.mav.parse_buffer(data) or []
-        if self.mav.signing.secret_key:
-            self.counters.signature_rejected += self.mav.signing.reject_count - before
         out = []
         for m in msgs:
-            if m.get_type() == "BAD_DATA":
-                self.counters.bad_data += 1
-            else:
+            if m.get_type() != "BAD_DATA":
                 out.append(m)
+            elif getattr(m, "reason", "") != "Invalid signature":  # those are counted as refused
+                self.counters.bad_data += 1
         return out
+
+    def _check_signature(self, msgbuf: bytearray, _sys: int, _comp: int) -> bool:
+        assert self.checker is not None
+        verdict = self.checker.judge(msgbuf)
+        self._judged = verdict != signing.OK  # pymavlink asks _unsigned next: not counted twice
+        if verdict != signing.OK:
+            self._refuse(verdict)
+        return verdict == signing.OK
+
+    def _unsigned(self, _mav: Any, _msg_id: int) -> bool:
+        """pymavlink asks this for an unsigned packet, and for a signed one refused above."""
+        if not self._judged:
+            self._refuse(signing.NOT_SIGNED)
+        self._judged = False
+        return False
+
+    def _refuse(self, verdict: str) -> None:
+        c = self.counters
+        c.signature_rejected += 1
+        c.refused[verdict] = c.refused.get(verdict, 0) + 1
+
+    def rekey(self, t: float) -> None:
+        """A ``rekey`` fault: from its time on, this vehicle signs (up) or checks (down) with
+        another key."""
+        if self.signer is None or self.key is None:
+            return
+        if self.up.rekeyed_at(t) and self.signer.key == self.key:
+            self.signer = signing.Signer(signing.rekeyed(self.key), local=self.signer.local)
+            self.mav.signing.signer = self.signer
+            self.mav.signing.secret_key = self.signer.key
+        if self.down.rekeyed_at(t) and self.checker is not None and self.checker.key == self.key:
+            self.checker = signing.Signer(signing.rekeyed(self.key), local=self.checker.local)
 
     def encode(self, send: Callable[..., None], *args: Any) -> bytes:
         send(*args)
         return self.sink.packets.pop()
 
     def peek(self, data: bytes) -> list[Any]:
-        """Decode without touching the vehicle's codec (signatures, sequence numbers)."""
+        """Decode without touching the vehicle's codec (signatures, sequence numbers); on a
+        signing vehicle only what its key signed (a forged packet answers nothing)."""
         if self.datagrams:
             self._peek.buf = bytearray()
             self._peek.buf_index = 0
             self._peek.expected_length = mav.HEADER_LEN_V1 + 2
         try:
-            return [m for m in (self._peek.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+            msgs = [m for m in (self._peek.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
         except Exception:  # a broken packet is simply not an answer
             return []
+        if self.checker is not None:
+            key = self.checker.key
+            msgs = [m for m in msgs if signing.genuine(key, m.get_msgbuf())]
+        return msgs
 
 
 class Fleet:
@@ -323,7 +388,9 @@ class Fleet:
         self._control: list[tuple[int, dict[str, object]]] = [(IDLE, {}) for _ in range(n)]
         self._by_link = {id(link): v for v in self.links for link in v.links}
         self._kin_cache: dict[int, tuple[int, _Kin]] = {}
-        self._after_ack: list[bytes] = []
+        # Messages sent after a command's COMMAND_ACK, encoded then: a signed packet encoded
+        # before the ack and sent after it would carry an older timestamp (refused as a replay).
+        self._after_ack: list[Callable[[], bytes]] = []
         # Compile (or load) the physics kernels now, not inside the first paced tick.
         s, path = self.state, self.path
         advance_path(0.0, 0, self.h, s, self.companion, self.pos_gains, self.plant, self.loads, path)
@@ -447,6 +514,7 @@ class Fleet:
     def tick(self) -> None:
         """One telemetry tick: inputs, autopilot, physics, telemetry."""
         for v in self.links:
+            v.rekey(self.t)
             if not self.cfg.lockstep:  # in lockstep, links are read at period boundaries only
                 self._receive(v)
             for data in v.down.pop_due(self.t):
@@ -647,8 +715,8 @@ class Fleet:
         elif c == mav.MAV_CMD_NAV_LAND:
             result = ap.set_mode(ap.personality.land, self.t, landed) if ap.armed else DENIED
         self._ack(v, m, c, result)
-        for data in self._after_ack:
-            self._send(v, data)
+        for encode in self._after_ack:
+            self._send(v, encode())
         self._after_ack.clear()
 
     def _set_mode(self, ap: Autopilot, base: float, main: float, sub: float, landed: bool) -> int:
@@ -689,14 +757,14 @@ class Fleet:
         mid = int(msg_id)
         # Sent after the COMMAND_ACK, as PX4 does.
         if mid == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            self._after_ack.append(self._autopilot_version(v))
+            self._after_ack.append(lambda: self._autopilot_version(v))
         elif mid in MSG_NAMES and MSG_NAMES[mid] in v.default_rates:
             name = MSG_NAMES[mid]
             if not self.readiness.sends(name, self.t):
                 # Not available yet: PX4's stream cannot send it and says so; ArduPilot accepts
                 # the request and sends nothing.
                 return FAILED if self.cfg.personality == "px4" else ACCEPTED
-            self._after_ack.append(self._telemetry(v, name))
+            self._after_ack.append(lambda: self._telemetry(v, name))
         else:
             return UNSUPPORTED
         return ACCEPTED

@@ -2,6 +2,7 @@
 
 import socket
 import time
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -82,12 +83,13 @@ def test_uplink_cut_and_downlink_delay_over_udp() -> None:
     spec = parse_spec("up.cut=2-3;down.delay=0.5", 1)
     with running_fleet(FleetConfig(n=1, base_port=base, speedup=4.0, faults=spec, ready_after_s=0.0)):
         c = Client(f"udpin:127.0.0.1:{base}")
-        stamps = []
-        end = time.monotonic() + 1.2  # about 4.8 s simulated
-        while time.monotonic() < end:
+        stamps: list[int] = []
+        give_up = time.monotonic() + 60.0  # only stops a hung test; the wait is on simulated time
+        while (not stamps or stamps[-1] < 4000) and time.monotonic() < give_up:
             m = c.conn.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.1)
             if m is not None:
                 stamps.append(m.time_boot_ms)
+        assert stamps and stamps[-1] >= 4000
         assert any(s < 2000 for s in stamps) and any(s >= 3000 for s in stamps)
         assert not any(2000 <= s < 3000 for s in stamps)
         c.pump(0.1)
@@ -96,6 +98,14 @@ def test_uplink_cut_and_downlink_delay_over_udp() -> None:
         reply = c.wait("TIMESYNC", lambda m: m.ts1 == 12345)
         assert reply.tc1 / 1e9 >= sent_at + 0.5
         c.close()
+
+
+def _until(cond: Callable[[], bool], give_up_s: float = 30.0) -> None:
+    """Wait for an event (a counter the fleet moves); the wall-clock bound only stops a hung test."""
+    end = time.monotonic() + give_up_s
+    while not cond():
+        assert time.monotonic() < end, "the event never came"
+        time.sleep(0.005)
 
 
 def test_signing_signs_and_rejects_unsigned_wrong_and_replayed() -> None:
@@ -121,18 +131,19 @@ def test_signing_signs_and_rejects_unsigned_wrong_and_replayed() -> None:
             raw.sendto(data, ("127.0.0.1", vehicle_port))
             return bytes(data)
 
-        before = fleet.links[0].counters.received
+        counters = fleet.links[0].counters
+        before = counters.received
         send_arm(None)  # unsigned
         send_arm(bytes(32))  # wrong key
-        time.sleep(0.5)
+        # The vehicle has judged both when it has counted them: nothing of theirs was handled.
+        _until(lambda: counters.refused.get("unsigned", 0) + counters.refused.get("bad signature", 0) >= 2)
         assert fleet.autopilots[0].armed is False
-        assert fleet.links[0].counters.received == before
-        assert fleet.links[0].counters.bad_data + fleet.links[0].counters.signature_rejected >= 2
+        assert counters.received == before
         packet = send_arm(KEY)
         good.wait("HEARTBEAT", lambda m: m.base_mode & 128)  # signed with the key: accepted
         assert good.command(400, 0) == 0  # disarm, from the properly signed client
         raw.sendto(packet, ("127.0.0.1", vehicle_port))  # the old signed arm, replayed
-        time.sleep(0.5)
+        _until(lambda: counters.refused.get("replayed", 0) >= 1)
         assert fleet.autopilots[0].armed is False
         raw.close()
         good.close()

@@ -13,7 +13,7 @@ import numpy as np
 from ..config import Scenario
 from ..errors import FlightError
 from ..frames import geodetic_to_enu
-from ..mavlink import mav
+from ..mavlink import mav, signing
 from ..mavlink.codec import ThrustProfile
 from ..mavlink.session import ARDUPILOT, PX4, Pending, Session
 from ..mission import travel_time
@@ -39,13 +39,56 @@ def where(v: FlightVehicle) -> str:
     return f"{v.name} ({v.session.link.url})"
 
 
+# Refused packets (and none accepted) before a vehicle's signing is judged wrong at once, rather
+# than at the heartbeat timeout: a vehicle streams hundreds a second, a stray packet is one.
+SIGNING_EARLY_REFUSALS = 20
+SIGNING_PROBLEMS = {
+    signing.NO_KEY: "its packets are signed (MAVLink 2 signing) but no key is configured: set links.signing",
+    signing.UNSIGNED: (
+        "its packets are not signed, but a signing key is configured (links.signing or its "
+        "signing_key_file): set the same key up on the vehicle, or remove the key from the config"
+    ),
+    signing.BAD_SIGNATURE: (
+        "its packets' signatures do not verify with the configured key (signed with another key?): "
+        "check links.signing or its signing_key_file against the vehicle's key"
+    ),
+    signing.REPLAYED: "its signed packets are replays (timestamps not newer than ones already taken)",
+    signing.TOO_OLD: (
+        "its signed packets' timestamps are more than a minute behind ours (MAVLink 2 signing): "
+        "the vehicle's clock is not set (GPS time)"
+    ),
+}
+
+
+def signing_problem(v: FlightVehicle, final: bool) -> str | None:
+    """Why nothing of a vehicle gets through its link's signing, or None: judged once enough
+    packets were refused and none accepted, or (final) at the end of the wait."""
+    link, s = v.session.link, v.session
+    if s.heartbeat is not None or link.received > 0 or not link.refused:
+        return None
+    if not final and link.signing_refused < SIGNING_EARLY_REFUSALS:
+        return None
+    verdict = max(link.refused, key=lambda k: link.refused[k])
+    return f"{v.name}: {SIGNING_PROBLEMS[verdict]} ({link.signing_refused} packets refused on {link.url})"
+
+
 def wait_heartbeats(io: FlightIO, timeout_s: float) -> None:
     def all_heard() -> bool:
+        for v in io.vehicles:
+            problem = signing_problem(v, final=False)
+            if problem is not None:
+                raise FlightError(problem)
         return all(v.session.heartbeat is not None for v in io.vehicles)
 
     try:
         io.wait_for("", all_heard, timeout_s, poll_s=0.05)
-    except FlightError:
+    except FlightError as exc:
+        if str(exc):
+            raise
+        for v in io.vehicles:
+            problem = signing_problem(v, final=True)
+            if problem is not None:
+                raise FlightError(problem) from None
         silent = [v for v in io.vehicles if v.session.heartbeat is None]
         names = ", ".join(where(v) for v in silent)
         raise FlightError(f"{names}: no HEARTBEAT from an autopilot within {timeout_s:g} s") from None

@@ -13,6 +13,7 @@ import contextlib
 import math
 import time
 from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -82,17 +83,21 @@ class Flight(FlightIO):
         *,
         embedded: bool = False,
         known_hover: float | None = None,
+        keys: Mapping[str, bytes | None] | None = None,
     ) -> None:
         """embedded: the vehicles are a sitl_mock fleet started for this flight (origins at
         their spawn points, disturbance events on its scenario clock); known_hover: its true
-        hover throttle, used where the config gives none."""
+        hover throttle, used where the config gives none; keys: each vehicle's MAVLink 2
+        signing key (``config.signing_keys``), None or absent: its link is unsigned."""
         self.s = s
         self.embedded = embedded
         self.known_hover = known_hover
         vehicles = []
         order = [v for v in s.vehicles if v.role == "leader"] + [v for v in s.vehicles if v.role != "leader"]
         for i, vc in enumerate(order):
-            link = Link(urls[vc.name], tlog, connect_timeout_s=s.flight.connect_timeout_s)
+            key = (keys or {}).get(vc.name)
+            timeout = s.flight.connect_timeout_s
+            link = Link(urls[vc.name], tlog, connect_timeout_s=timeout, signing_key=key, link_id=i)
             vehicles.append(FlightVehicle(i, vc, Session(vc.name, link, vc.autopilot, vc.sysid)))
         super().__init__(vehicles, tlog, log)
         self.leader = vehicles[0]
@@ -131,6 +136,7 @@ class Flight(FlightIO):
         self._gain_notes: dict[str, str] = {}
         self.plan = plan_mission(s, self._ref_shift(), 0.0)  # replaced at mission start
         self._offset_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._lost_at_end: dict[str, float] = {}
         # Telemetry read -> setpoint sent, per tick [s] (the benchmarks' figure).
         self.tick_latency_s: deque[float] = deque(maxlen=200_000)
 
@@ -940,6 +946,9 @@ class Flight(FlightIO):
         comes back hears it at once), for disarm_timeout_s at most; vehicles lost all along are
         waited for LOST_LAND_WAIT_S only. The exit names whoever was last seen flying."""
         self.phase = ENDING
+        # Lost when the end began, and not heard since: telling one to land makes it LANDING,
+        # which must not turn the short wait for the lost into the whole disarm timeout.
+        self._lost_at_end = {v.name: v.rx_alive_s for v in self.vehicles if v.state == LOST}
         if not self._landing_view():
             return
         targets = landing_targets(self._landing_view())
@@ -971,9 +980,13 @@ class Flight(FlightIO):
 
     def _landing_view(self) -> list[Landing]:
         return [
-            Landing(v.name, v.armed_by_us, v.taken_over, v.session.confirmed_disarmed, v.state == LOST)
+            Landing(v.name, v.armed_by_us, v.taken_over, v.session.confirmed_disarmed, self._still_lost(v))
             for v in self.vehicles
         ]
+
+    def _still_lost(self, v: FlightVehicle) -> bool:
+        silent_since = self._lost_at_end.get(v.name)
+        return v.state == LOST or (silent_since is not None and v.rx_alive_s == silent_since)
 
     def _last_seen(self, vehicles: list[FlightVehicle]) -> list[str]:
         out = []

@@ -18,12 +18,38 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from ..errors import QuadlinkError
 from ..flightconfig import url_problem as check_url
 from ..flightlog import TlogWriter
+from . import signing
 
 SOURCE_SYSTEM = 255  # a ground station's system id, as QGroundControl and MAVSDK use
 SOURCE_COMPONENT = 191  # MAV_COMP_ID_ONBOARD_COMPUTER: an offboard controller
 
 
 RCVBUF_BYTES = 4 << 20
+
+Refused = Callable[[str], None]
+
+
+class _Signing(mav.MAVLinkSigning):  # type: ignore[misc]
+    """pymavlink's signing record with the timestamp taken from (and given back to) our own
+    state: pymavlink signs what we send with it, and never judges what we receive."""
+
+    def __init__(self, state: signing.LinkSigning) -> None:
+        super().__init__()
+        self.state = state
+        self.secret_key = state.key
+        self.link_id = state.link_id
+        self.sign_outgoing = True
+        self.allow_unsigned_callback = lambda _mav, _msg_id: True  # judged in Link._took
+
+    @property  # type: ignore[override]
+    def timestamp(self) -> int:
+        return self.state.timestamp if hasattr(self, "state") else 0
+
+    @timestamp.setter
+    def timestamp(self, value: int) -> None:
+        # sign_packet adds one after each packet; MAVLinkSigning.__init__ sets 0 (ignored)
+        if hasattr(self, "state") and value > 0:
+            self.state.sent(value - 1)
 
 
 class Link:
@@ -36,7 +62,11 @@ class Link:
         *,
         connect_timeout_s: float = 5.0,
         signing_key: bytes | None = None,
+        link_id: int = 0,
     ) -> None:
+        """signing_key: sign everything sent and refuse every packet received that is not
+        signed with it (unsigned, another key, replayed, too old); None: refuse signed packets
+        (they cannot be checked). link_id: ours in the signature block, one per link."""
         self.url = url
         self.tlog = tlog
         self.conn = _open(url, connect_timeout_s)
@@ -48,8 +78,16 @@ class Link:
                 port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
         self.conn.mav.robust_parsing = True
         self.conn.mav.set_send_callback(self._sent)
+        self.signing: signing.LinkSigning | None = None
         if signing_key is not None:
-            self.conn.setup_signing(signing_key, sign_outgoing=True)
+            self.signing = signing.LinkSigning(signing_key, link_id)
+            self.conn.mav.signing = _Signing(self.signing)
+            # pymavlink records a stream's timestamp before it checks the signature (DESIGN.md
+            # s8): it judges nothing here, signing.LinkSigning does, signature first.
+            self.conn.mav.check_signature = lambda _buf, _sys, _comp: True
+        # Packets refused for signing, by verdict (signing.UNSIGNED, ...); on_refused hears each.
+        self.refused: dict[str, int] = {}
+        self.on_refused: Refused | None = None
         self.received = 0
         self.sent = 0
         self.bad = 0  # bad CRC, truncated, or an id the dialect does not know
@@ -95,16 +133,17 @@ class Link:
         return out
 
     def _datagram(self, data: bytes) -> list[Any] | None:
-        """A UDP datagram of whole unsigned packets, decoded packet by packet without
+        """A UDP datagram of whole MAVLink 2 packets, decoded packet by packet without
         pymavlink's byte-at-a-time parser (two thirds of its cost); None when the datagram is
-        anything else (signed, truncated, MAVLink 1), for the full parser."""
+        anything else (truncated, MAVLink 1), for the full parser. Signatures are judged after
+        (``_took``), once per packet whichever parser decoded it."""
         out: list[Any] = []
         mav = self.conn.mav
         i, n = 0, len(data)
         while i < n:
-            if data[i] != 0xFD or i + 12 > n or data[i + 2] & 0x01:  # not v2, short, or signed
+            if data[i] != 0xFD or i + 12 > n:  # not v2, or short
                 return None
-            end = i + 12 + data[i + 1]
+            end = i + 12 + data[i + 1] + (signing.BLOCK_LEN if data[i + 2] & signing.IFLAG_SIGNED else 0)
             if end > n:
                 return None
             try:
@@ -133,10 +172,25 @@ class Link:
             # that happened to start with a magic byte as a message we could use.
             self.bad += 1
             return
+        verdict = self._verdict(m.get_msgbuf())
+        if verdict != signing.ACCEPTED:
+            self.refused[verdict] = self.refused.get(verdict, 0) + 1
+            if self.on_refused is not None:
+                self.on_refused(verdict)
+            return
         self.received += 1
         if self.tlog is not None:
             self.tlog.write(m.get_msgbuf())
         out.append(m)
+
+    def _verdict(self, packet: bytes | bytearray) -> str:
+        if self.signing is not None:
+            return self.signing.verify(packet)
+        return signing.NO_KEY if signing.is_signed(packet) else signing.ACCEPTED
+
+    @property
+    def signing_refused(self) -> int:
+        return sum(self.refused.values())
 
     def send(self, msg: Any) -> None:
         try:

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from . import modes
+from . import modes, signing
 from .codec import Attitude, Geodetic, Position, attitude_of, global_of, home_of, position_of
 from .connection import Link, command_name, result_name
 from .trust import PositionGate, SenderTracks, StampTrack, implausible_attitude
@@ -125,6 +125,7 @@ class Session:
         self._positions = PositionGate()
         self._senders: dict[tuple[int, int], SenderTracks] = {}
         self._alerted: dict[str, float] = {}
+        link.on_refused = self._refused_packet
 
     # ------------------------------------------------------------------ who it is
     @property
@@ -215,6 +216,10 @@ class Session:
     def _refuse(self, what: str, why: str, wall: float) -> None:
         self.refused[what] = self.refused.get(what, 0) + 1
         self.alert(f"refused {what}", f"refused {what}: {why} ({self.refused[what]} so far)", wall)
+
+    def _refused_packet(self, verdict: str) -> None:
+        """A packet the link refused for its signature: never decoded into state."""
+        self._refuse(f"signing: {verdict}", SIGNING_WHY.get(verdict, verdict), time.monotonic())
 
     def _sequence(self, m: Any, wall: float) -> None:
         key = (m.get_srcSystem(), m.get_srcComponent())
@@ -443,6 +448,14 @@ def _on_earth(g: Geodetic) -> bool:
         and -500 < g.alt_m < 10_000
     )
 
+
+SIGNING_WHY = {
+    signing.UNSIGNED: "a packet without a signature (a key is configured)",
+    signing.NO_KEY: "a signed packet, and no key is configured to check it",
+    signing.BAD_SIGNATURE: "a signature that does not verify with the configured key",
+    signing.REPLAYED: "a timestamp not newer than its stream's last accepted (a replay)",
+    signing.TOO_OLD: "a timestamp more than a minute behind the link's",
+}
 
 _INT_TYPES = {
     mav.MAV_PARAM_TYPE_INT8,

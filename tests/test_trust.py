@@ -5,12 +5,14 @@ replay judging one stream of real pymavlink-encoded positions alike."""
 from __future__ import annotations
 
 import math
+import socket
 
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from quadlink.flightdata import Kinematic
+from quadlink.mavlink.connection import Link
 from quadlink.mavlink.session import Session
 from quadlink.mavlink.trust import (
     JUMP_MS,
@@ -120,7 +122,17 @@ def _position_messages() -> list[bytes]:
 
 
 def test_the_replay_takes_the_positions_the_session_took() -> None:
-    session = Session("v", link=None, sysid=1)  # type: ignore[arg-type]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    link = Link(f"udpin:127.0.0.1:{port}")  # a real link the session owns; the frames go in by hand
+    try:
+        _judge_alike(Session("v", link, sysid=1))
+    finally:
+        link.close()
+
+
+def _judge_alike(session: Session) -> None:
     parser = mav.MAVLink(None)
     stamps, pos, vel, taken = [], [], [], []
     for k, frame in enumerate(_position_messages()):

@@ -229,6 +229,14 @@ def main(argv: list[str] | None = None) -> int:
         print("sitl-mock: ready", flush=True)
         fleet.run(_stopper(stopping, args.parent), duration_s=args.duration)
         print(f"sitl-mock: stopped at t = {fleet.t:.2f} s", flush=True)
+        for v in fleet.links:  # what each vehicle was sent and did not take, for whoever ran it
+            c = v.counters
+            print(
+                f"sitl-mock: vehicle {v.sysid - 1} input: received {c.received}, bad data {c.bad_data}, "
+                f"not for us {c.not_for_us}, nonsense {c.nonsense}, "
+                f"signature rejected {c.signature_rejected}",
+                flush=True,
+            )
     return 0
 
 

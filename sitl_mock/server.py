@@ -523,6 +523,8 @@ class Fleet:
             kind = m.get_type()
             if getattr(m, "target_system", v.sysid) not in (0, v.sysid):
                 continue
+            if kind == "SET_ATTITUDE_TARGET" and setpoint_from_attitude_target(m, self.t) is None:
+                continue  # nonsense (a NaN quaternion) is refused, so it answers nothing either
             if kind in ("SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED"):
                 stamp = int(m.time_boot_ms)
             elif kind == "SET_ACTUATOR_CONTROL_TARGET":
@@ -630,7 +632,12 @@ class Fleet:
             params[6] = float(m.z)
         result = UNSUPPORTED
         if c == mav.MAV_CMD_COMPONENT_ARM_DISARM:
-            result = ap.arm(params[0] >= 0.5, landed, force=params[1] == 21196.0, t=self.t)
+            # PX4 and ArduPilot take 1 (arm) or 0 (disarm) only: NaN here is not "absent", and
+            # reading it as "not >= 0.5" disarmed a landed vehicle on a fuzzer's frame.
+            if params[0] in (0.0, 1.0):
+                result = ap.arm(params[0] == 1.0, landed, force=params[1] == 21196.0, t=self.t)
+            else:
+                result = DENIED
         elif c == mav.MAV_CMD_DO_SET_MODE:
             result = self._set_mode(ap, params[0], params[1], params[2], landed)
         elif c == mav.MAV_CMD_SET_MESSAGE_INTERVAL:

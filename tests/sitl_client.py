@@ -79,6 +79,31 @@ class Client:
             self.attitude(q, thrust)
             self.pump(1.0 / rate_hz)
 
+    def fly_for(self, q: list[float], thrust: float, sim_s: float, rate_hz: float = 50.0) -> None:
+        """Send the setpoint at rate_hz (wall) until the vehicle's own clock (time_boot_ms) has
+        run sim_s: a loaded machine slows the simulator, not what it must have done meanwhile."""
+        self.pump()
+        stamps = [m.time_boot_ms for m in self.latest.values() if hasattr(m, "time_boot_ms")]
+        start: int | None = max(stamps) if stamps else None
+        wall_end = time.monotonic() + 60.0 + 4.0 * sim_s  # a hang guard only
+        due = 0.0
+        while (now := time.monotonic()) < wall_end:
+            if now >= due:
+                self.attitude(q, thrust)
+                due = now + 1.0 / rate_hz
+            m = self.conn.recv_match(blocking=True, timeout=max(0.0, min(0.005, due - now)))
+            if m is None or m.get_srcSystem() != self.sysid:
+                continue
+            self.latest[m.get_type()] = m
+            t = getattr(m, "time_boot_ms", None)
+            if t is None:
+                continue
+            if start is None:
+                start = t
+            elif t - start >= sim_s * 1000.0:
+                return
+        raise TimeoutError(f"the vehicle's clock did not run {sim_s:g} s")
+
     def param_set(self, name: str, value: float, px4_int: bool = False) -> float:
         """Set a parameter; PX4 integers travel bytewise in the float field (as MAVSDK sends them)."""
         kind = mavutil.mavlink.MAV_PARAM_TYPE_INT32 if px4_int else mavutil.mavlink.MAV_PARAM_TYPE_REAL32

@@ -58,7 +58,7 @@ def test_end_to_end_as_a_user_runs_it(tmp_path: Path) -> None:
         ],
         capture_output=True,
         text=True,
-        timeout=300,
+        timeout=900,  # a hang guard only: a cold compile of the kernels on a loaded machine is minutes
         cwd=tmp_path,
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -237,7 +237,9 @@ def test_ctrl_c_lands_and_writes_the_metrics(tmp_path: Path) -> None:
     proc = _fly_in_background(out, 6.0)
     try:
         proc.send_signal(signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=120)
+        # Longer than fly's own wait for the disarms (timeouts.disarm_s, 120 s): a hang guard,
+        # never a race with the landing it waits for.
+        stdout, stderr = proc.communicate(timeout=300)
     finally:
         if proc.poll() is None:
             os.kill(proc.pid, signal.SIGKILL)

@@ -33,7 +33,7 @@ def test_guided_attitude_flight_with_guid_options_8(copter: Client) -> None:
     assert c.wait("HEARTBEAT", lambda m: m.custom_mode == GUIDED).custom_mode == GUIDED
     assert c.param_set("GUID_OPTIONS", 8) == 8
     assert c.arm() == 0
-    c.stream(LEVEL, 0.4, 1.0)  # throttle 0.4 > real hover 0.36: climbs
+    c.fly_for(LEVEL, 0.4, 4)  # throttle 0.4 > real hover 0.36: climbs
     pos = c.latest["LOCAL_POSITION_NED"]
     assert pos.z < -1.0 and pos.vz < -0.5
     assert c.ap_mode(LAND) == 0
@@ -53,12 +53,12 @@ def test_hover_throttle_is_not_what_the_parameter_says(copter: Client) -> None:
     c.ap_mode(GUIDED)
     c.param_set("GUID_OPTIONS", 8)
     c.arm()
-    c.stream(LEVEL, 0.42, 0.5)  # get off the ground
+    c.fly_for(LEVEL, 0.42, 2)  # get off the ground
 
     def accel(throttle: float) -> float:
-        c.stream(LEVEL, throttle, 0.3)
+        c.fly_for(LEVEL, throttle, 1.2)
         a = c.latest["LOCAL_POSITION_NED"]
-        c.stream(LEVEL, throttle, 0.5)
+        c.fly_for(LEVEL, throttle, 2)
         b = c.latest["LOCAL_POSITION_NED"]
         return (b.vz - a.vz) / ((b.time_boot_ms - a.time_boot_ms) / 1000.0)
 
@@ -71,9 +71,9 @@ def test_default_thrust_is_a_climb_rate(copter: Client) -> None:
     c = copter
     c.ap_mode(GUIDED)
     assert c.arm() == 0
-    c.stream(LEVEL, 0.75, 2.0)  # 0.75 climbs at 1.25 m/s
+    c.fly_for(LEVEL, 0.75, 8)  # 0.75 climbs at 1.25 m/s
     assert c.latest["LOCAL_POSITION_NED"].vz == pytest.approx(-1.25, abs=0.1)
-    c.stream(LEVEL, 0.5, 1.5)  # 0.5 holds altitude
+    c.fly_for(LEVEL, 0.5, 6)  # 0.5 holds altitude
     assert c.latest["LOCAL_POSITION_NED"].vz == pytest.approx(0.0, abs=0.1)
 
 
@@ -82,9 +82,9 @@ def test_guid_timeout_levels_and_holds(copter: Client) -> None:
     c.ap_mode(GUIDED)
     c.param_set("GUID_OPTIONS", 8)
     c.arm()
-    c.stream(LEVEL, 0.40, 0.4)
+    c.fly_for(LEVEL, 0.40, 1.6)
     tilted = quat_ned(0.2, 0.0, 0.0)
-    c.stream(tilted, 0.37, 0.3)
+    c.fly_for(tilted, 0.37, 1.2)
     c.wait("STATUSTEXT", lambda m: "timeout" in m.text, timeout=5)  # GUID_TIMEOUT = 3 s
     c.pump(2.5)
     att = c.latest["ATTITUDE"]
@@ -98,7 +98,7 @@ def test_guided_resumes_after_the_timeout(copter: Client) -> None:
     c.ap_mode(GUIDED)
     c.param_set("GUID_OPTIONS", 8)
     c.arm()
-    c.stream(LEVEL, 0.40, 0.4)
+    c.fly_for(LEVEL, 0.40, 1.6)
     c.wait("STATUSTEXT", lambda m: "timeout" in m.text, timeout=5)
-    c.stream(quat_ned(0.15, 0.0, 0.0), 0.37, 0.5)  # the next target is flown again
+    c.fly_for(quat_ned(0.15, 0.0, 0.0), 0.37, 2)  # the next target is flown again
     assert c.latest["ATTITUDE"].roll == pytest.approx(0.15, abs=0.03)

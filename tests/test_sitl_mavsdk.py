@@ -1,5 +1,6 @@
 """MAVSDK (the 4.x native binding) flies sitl_mock exactly as it flies PX4 SITL."""
 
+import threading
 import time
 from collections.abc import Callable, Iterator
 
@@ -8,6 +9,7 @@ from mavsdk import ComponentType, Configuration, Mavsdk
 from mavsdk.plugins.action import Action
 from mavsdk.plugins.offboard import Attitude, Offboard
 from mavsdk.plugins.telemetry import Telemetry
+from sitl_client import Client
 
 from sitl_mock.harness import free_base_port, running_fleet
 from sitl_mock.server import FleetConfig
@@ -69,7 +71,31 @@ def test_mavsdk_two_vehicles_on_one_connection(sdk: Mavsdk) -> None:
         _until(lambda: len(sdk.get_systems()) == 2, 10, "two systems")
         systems = sorted(sdk.get_systems(), key=lambda s: s.get_system_id())
         assert [s.get_system_id() for s in systems] == [1, 2]
-        _fly(systems[1])
+        # Vehicle 1's own reports over the whole flight, not its state at one moment after it
+        # (it could have armed, flown and disarmed in between): a listener on its API port.
+        listener = Client(f"udpin:127.0.0.1:{base}", sysid=1)
+        seen: list[tuple[int, float]] = []  # (armed flag, NED z) of every report of vehicle 1
+        stop = threading.Event()
+
+        def watch() -> None:
+            while not stop.is_set():
+                m = listener.conn.recv_match(
+                    type=["HEARTBEAT", "LOCAL_POSITION_NED"], blocking=True, timeout=0.1
+                )
+                if m is not None and m.get_srcSystem() == 1:
+                    armed = m.base_mode & 128 if m.get_type() == "HEARTBEAT" else 0
+                    seen.append((armed, m.z if m.get_type() == "LOCAL_POSITION_NED" else 0.0))
+
+        thread = threading.Thread(target=watch, daemon=True)
+        thread.start()
+        try:
+            _fly(systems[1])
+        finally:
+            stop.set()
+            thread.join(5)
+            listener.close()
+        assert len(seen) > 50  # it reported all along (the check below could not pass empty)
+        assert not any(armed for armed, _ in seen)  # vehicle 1 never armed
+        assert all(z == 0.0 for _, z in seen)  # and never moved
         assert fleet.autopilots[0].armed is False
-        assert fleet.state.x[0, 2] == 0.0  # vehicle 1 never moved
         assert fleet.links[0].counters.not_for_us > 0  # it saw vehicle 2's commands and dropped them

@@ -86,9 +86,9 @@ def test_stock_companion_tracks_attitude_too() -> None:
         c.wait("HEARTBEAT")
         c.arm()
         q = quat_ned(math.radians(8), 0, 0)
-        c.stream(q, 0.55, 0.5)
+        c.fly_for(q, 0.55, 2)
         assert c.px4_mode(6) == 0
-        c.stream(q, 0.55, 1.0)
+        c.fly_for(q, 0.55, 4)
         assert c.latest["ATTITUDE"].roll == pytest.approx(math.radians(8), abs=0.03)
         c.close()
 

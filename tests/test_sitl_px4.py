@@ -25,7 +25,7 @@ def px4() -> Iterator[tuple[object, Client]]:
 
 def _offboard(c: Client, q: list[float], thrust: float) -> None:
     assert c.arm() == 0
-    c.stream(q, thrust, 0.5)
+    c.fly_for(q, thrust, 2)
     assert c.px4_mode(*PX4_OFFBOARD) == 0
 
 
@@ -44,14 +44,14 @@ def test_offboard_is_denied_without_a_setpoint_stream(px4) -> None:
     _, c = px4
     assert c.arm() == 0
     assert c.px4_mode(*PX4_OFFBOARD) == 2  # DENIED
-    c.stream(quat_ned(0, 0, 0), HOVER, 1.5)  # >2 Hz for >1 s (at 4x, 6 s simulated)
+    c.fly_for(quat_ned(0, 0, 0), HOVER, 6)  # >2 Hz for >1 s of the vehicle's time
     assert c.px4_mode(*PX4_OFFBOARD) == 0
 
 
 def test_climbs_and_local_z_falls(px4) -> None:
     _, c = px4
     _offboard(c, quat_ned(0, 0, 0), 0.6)
-    c.stream(quat_ned(0, 0, 0), 0.6, 1.0)
+    c.fly_for(quat_ned(0, 0, 0), 0.6, 4)
     pos = c.latest["LOCAL_POSITION_NED"]
     assert pos.z < -1.0 and pos.vz < -0.5  # NED: up is negative z
     g = c.latest["GLOBAL_POSITION_INT"]
@@ -65,7 +65,7 @@ def test_tilt_accelerates_the_right_way(px4, roll: float, pitch: float, axis: st
     thrust = HOVER / math.cos(math.radians(10)) + 0.05
     q = quat_ned(math.radians(roll), math.radians(pitch), 0.0)
     _offboard(c, q, thrust)
-    c.stream(q, thrust, 1.0)
+    c.fly_for(q, thrust, 4)
     pos = c.latest["LOCAL_POSITION_NED"]
     other = "vx" if axis == "vy" else "vy"
     assert sign * getattr(pos, axis) > 1.0
@@ -79,7 +79,7 @@ def test_yaw_ninety_faces_east(px4) -> None:
     _, c = px4
     q = quat_ned(0, 0, math.radians(90))
     _offboard(c, q, HOVER + 0.05)
-    c.stream(q, HOVER + 0.05, 1.5)
+    c.fly_for(q, HOVER + 0.05, 6)
     assert c.latest["ATTITUDE"].yaw == pytest.approx(math.pi / 2, abs=0.02)
     assert c.latest["GLOBAL_POSITION_INT"].hdg == pytest.approx(9000, abs=150)
 
@@ -87,7 +87,7 @@ def test_yaw_ninety_faces_east(px4) -> None:
 def test_offboard_loss_holds_then_land_disarms(px4) -> None:
     _fleet, c = px4
     _offboard(c, quat_ned(0, 0, 0), 0.6)
-    c.stream(quat_ned(0, 0, 0), 0.6, 0.6)
+    c.fly_for(quat_ned(0, 0, 0), 0.6, 2.4)
     c.wait("STATUSTEXT", lambda m: "offboard lost" in m.text, timeout=5)  # COM_OF_LOSS_T = 1 s
     hb = c.wait("HEARTBEAT", lambda m: m.custom_mode == PX4_LOITER[0] << 16 | PX4_LOITER[1] << 24)
     assert hb.base_mode & 128  # still armed, holding
@@ -108,7 +108,7 @@ def test_offboard_loss_action_land(px4) -> None:
     _, c = px4
     assert c.param_set("COM_OBL_RC_ACT", 4, px4_int=True) == 4  # an INT32, bytewise as PX4 has it
     _offboard(c, quat_ned(0, 0, 0), 0.6)
-    c.stream(quat_ned(0, 0, 0), 0.6, 0.5)
+    c.fly_for(quat_ned(0, 0, 0), 0.6, 2)
     c.wait("HEARTBEAT", lambda m: m.custom_mode == 4 << 16 | 6 << 24, timeout=5)  # AUTO.LAND
     c.wait("STATUSTEXT", lambda m: "disarmed" in m.text, timeout=20)
 
@@ -141,14 +141,14 @@ def test_offboard_rule_short_and_fast_streams(px4) -> None:
         c.attitude(quat_ned(0, 0, 0), HOVER)
         c.pump(0.01)
     assert c.px4_mode(*PX4_OFFBOARD) == 2  # not yet more than a second
-    c.stream(quat_ned(0, 0, 0), HOVER, 0.5, rate_hz=250.0)  # a fast stream (1 kHz simulated)
+    c.fly_for(quat_ned(0, 0, 0), HOVER, 2, rate_hz=250.0)  # a fast stream (1 kHz simulated)
     assert c.px4_mode(*PX4_OFFBOARD) == 0
 
 
 def test_disarm_in_the_air_needs_the_force_code(px4) -> None:
     _, c = px4
     _offboard(c, quat_ned(0, 0, 0), 0.6)
-    c.stream(quat_ned(0, 0, 0), 0.6, 0.3)
+    c.fly_for(quat_ned(0, 0, 0), 0.6, 1.2)
     assert c.arm(False) == 2  # DENIED while flying
     assert c.command(400, 0, 21196) == 0  # forced: the vehicle drops
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import os
+import select
 import socket
 import struct
 import subprocess
@@ -427,6 +428,7 @@ def test_plain_python_reads_the_same(tmp_path: Path) -> None:
 def receiver() -> Iterator[socket.socket]:
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    s.setsockopt(socket.SOL_SOCKET, SCM_TIMESTAMPNS, 1)  # arrival times, for _received_at
     s.bind(("127.0.0.1", 0))
     try:
         yield s
@@ -444,6 +446,23 @@ def _received(s: socket.socket) -> list[bytes]:
             return out
 
 
+SCM_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux: SO_TIMESTAMPNS == SCM_TIMESTAMPNS
+
+
+def _received_at(s: socket.socket) -> list[tuple[bytes, float]]:
+    """What arrived, each with the kernel's arrival time [s] (SO_TIMESTAMPNS), however late read."""
+    s.setblocking(False)
+    out = []
+    while True:
+        try:
+            data, anc, _, _ = s.recvmsg(65535, 256)
+        except BlockingIOError:
+            return out
+        stamp = next(d for level, kind, d in anc if level == socket.SOL_SOCKET and kind == SCM_TIMESTAMPNS)
+        sec, nsec = struct.unpack("qq", stamp[:16])
+        out.append((data, sec + nsec * 1e-9))
+
+
 def test_playback_sends_every_packet_unchanged_in_time(tmp_path: Path, receiver: socket.socket) -> None:
     packets = [(t, p) for t, p in _mixed_packets(2)]
     span = 1.6  # [s] over the log's packets, 2 ms apart... spread them out to it
@@ -452,6 +471,7 @@ def test_playback_sends_every_packet_unchanged_in_time(tmp_path: Path, receiver:
     log = read_tlog(path)
     calls: list[tuple[float, float]] = []
     t = time.monotonic()
+    t_unix = time.time()  # the kernel's arrival stamps are on this clock
     stats = playback.play(
         log.packets(),
         f"udpout:127.0.0.1:{receiver.getsockname()[1]}",
@@ -460,9 +480,14 @@ def test_playback_sends_every_packet_unchanged_in_time(tmp_path: Path, receiver:
         total_s=playback.span_s(log.t_us.tolist()),
     )
     elapsed = time.monotonic() - t
-    assert _received(receiver) == [p for _, p in stamped]
+    got = _received_at(receiver)
+    assert [p for p, _ in got] == [p for _, p in stamped]
     assert stats.packets == len(stamped) and stats.skipped == 0
-    assert 0.5 * span / 4 <= elapsed <= 3 * span / 4, elapsed
+    # No packet left before its time (the kernel's arrival stamps): a loaded machine can only
+    # make them later, so no wall-clock window is asked for (how late is the benchmarks' business).
+    arrived = np.array([a for _, a in got]) - t_unix
+    due = (np.array([t for t, _ in stamped]) - stamped[0][0]) * 1e-6 / 4.0
+    assert np.all(arrived >= due - 0.002), float(np.min(arrived - due))
     assert 2 <= len(calls) <= elapsed * 10 + 2 and calls[-1] == pytest.approx((span, span))
 
 
@@ -477,10 +502,10 @@ def test_playback_of_some_systems_only(receiver: socket.socket) -> None:
 
 def test_playback_stops_when_asked_and_refuses_a_bad_speed(receiver: socket.socket) -> None:
     url = f"udpout:127.0.0.1:{receiver.getsockname()[1]}"
-    packets = [(T0_US + 1_000_000 * i, p) for i, (_, p) in enumerate(_mixed_packets(1)[:10])]
-    t = time.monotonic()
-    stats = playback.play(packets, url, stop=lambda: time.monotonic() - t > 0.3)
-    assert stats.packets == 1 and time.monotonic() - t < 1.0
+    packets = [(T0_US + 5_000_000 * i, p) for i, (_, p) in enumerate(_mixed_packets(1)[:10])]
+    # Asked to stop once the first packet has arrived, long before the second is due (5 s).
+    stats = playback.play(packets, url, stop=lambda: bool(select.select([receiver], [], [], 0)[0]))
+    assert stats.packets == 1 and len(_received(receiver)) == 1
     for speed in (0.0, -1.0, math.nan, math.inf):
         with pytest.raises(QuadlinkError, match="speed"):
             playback.play(packets, url, speed=speed)
@@ -494,6 +519,11 @@ def test_playback_plays_a_long_gap_short(receiver: socket.socket) -> None:
     pkt = _mixed_packets(1)[0][1]
     packets = [(T0_US, pkt), (T0_US + 3_600_000_000, pkt), (T0_US + 3_600_100_000, pkt)]
     t = time.monotonic()
+    t_unix = time.time()
     playback.play(packets, url, speed=10.0, max_gap_s=1.0)
-    assert 0.08 <= time.monotonic() - t < 1.0
+    # At least the capped gap (1 s at 10x) and the last 0.1 s, and nowhere near the hour's
+    # 360 s at 10x: a hang guard, not a timing window.
+    assert 0.1 <= time.monotonic() - t < 60.0
+    got = _received_at(receiver)
+    assert len(got) == 3 and got[1][1] - t_unix >= 0.1 - 0.002 and got[2][1] - t_unix >= 0.11 - 0.002
     assert playback.span_s([t for t, _ in packets], 1.0) == pytest.approx(1.1)

@@ -1042,8 +1042,15 @@ class Flight(FlightIO):
         }
         doc["verdict"] = failure_line([(e.vehicle, e.what) for e in self.events if e.fails])
         doc["refused"] = {v.name: dict(v.session.refused) for v in self.vehicles if v.session.refused}
+        # What each link could not decode (bad CRC, truncated, unknown id): noise on the wire,
+        # counted, never a failure by itself.
+        doc["links"] = {v.name: _link_doc(v.session.link) for v in self.vehicles}
         ok = completed and not interrupted and not diverged and not any(e.fails for e in self.events)
         return FlightResult(doc, self.events, completed, interrupted, ok, str(self.tlog.path), delays)
+
+
+def _link_doc(link: Link) -> dict[str, int]:
+    return {"received": link.received, "bad": link.bad, "sent": link.sent, "send_errors": link.send_errors}
 
 
 def _gains_doc(g: GainSet, role: str) -> dict[str, list[float]]:

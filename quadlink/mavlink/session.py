@@ -13,7 +13,8 @@ import math
 import struct
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -229,11 +230,19 @@ class Session:
                 every_s=1e9,
             )
 
-    def _stamp(self, stream: str, raw_ms: int, wall: float) -> int | None:
-        """The unwrapped stamp to take, or None (a duplicate, or a jump not yet confirmed)."""
-        track = self._stamps[stream]
+    def _stamp(
+        self, stream: str, raw_ms: int, wall: float, believed: Callable[[int], bool] | None = None
+    ) -> int | None:
+        """The unwrapped stamp to take, or None (a duplicate, a jump not yet confirmed, or a
+        next stamp whose message ``believed`` refuses: that one leaves the clock as it was,
+        or a NaN frame stamped a tick ahead would make the genuine report of that tick a
+        duplicate, and a lockstep fleet wait for a setpoint that never comes)."""
+        track = replace(self._stamps[stream])
         outliers = track.outliers
         verdict, stamp = track.accept(raw_ms)
+        if verdict == "new" and believed is not None and not believed(stamp):
+            return None
+        self._stamps[stream] = track
         if track.outliers > outliers:  # a jump the next stamp did not confirm: one bad stamp
             self._refuse(f"{stream} stamp", f"time_boot_ms {track.last_outlier} ms off its clock", wall)
         if verdict in ("old", "held"):
@@ -245,14 +254,22 @@ class Session:
         return stamp
 
     def _position(self, m: Any, wall: float) -> None:
-        stamp = self._stamp("position", m.time_boot_ms, wall)
+        p = position_of(m)
+        judged: list[tuple[str, str]] = []
+
+        def believed(stamp_ms: int) -> bool:
+            judged.append(self._positions.judge(stamp_ms * 1e-3, p.pos_local_enu, p.vel_enu))
+            return judged[-1][0] != "refuse"
+
+        stamp = self._stamp("position", m.time_boot_ms, wall, believed)
+        if stamp is not None and not judged:  # a reboot or a resumed link: judged on the new timeline
+            judged.append(self._positions.judge(stamp * 1e-3, p.pos_local_enu, p.vel_enu))
+        if judged and judged[0][0] == "refuse":
+            self._refuse("LOCAL_POSITION_NED", judged[0][1], wall)
+            return
         if stamp is None:
             return
-        p = position_of(m)
-        verdict, why = self._positions.judge(stamp * 1e-3, p.pos_local_enu, p.vel_enu)
-        if verdict == "refuse":
-            self._refuse("LOCAL_POSITION_NED", why, wall)
-            return
+        verdict = judged[0][0]
         if verdict == "reset":
             text = "its position estimate jumped and held: taken as an estimator reset"
             self.alert("reset", text, wall, 1.0)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -252,7 +252,14 @@ def taken_positions(kin: Kinematic) -> NDArray[np.int64]:
     track, gate, rebooted = StampTrack(), PositionGate(), False
     keep = []
     for i in range(n):
-        verdict, u = track.accept(int(kin.stamp_ms[i]))
+        trial = replace(track)
+        verdict, u = trial.accept(int(kin.stamp_ms[i]))
+        if verdict == "new":  # a refused position leaves the clock as it was (Session._stamp)
+            if gate.judge(u * 1e-3, kin.pos_local_enu[i], kin.vel_enu[i])[0] != "refuse":
+                track = trial
+                keep.append(i)
+            continue
+        track = trial
         if verdict in ("old", "held"):
             continue
         if verdict == "reboot" and not rebooted:

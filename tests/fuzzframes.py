@@ -369,7 +369,7 @@ class FrameFuzzer:
             return frame
         return restamp(self.rng.choice(pool), max(0, self.stamp_ms + self.rng.integers(-40, 60)))
 
-    def _random_payload(self, names: tuple[str, ...], sysid: int, compid: int, target: int) -> bytes:
+    def _random_payload(self, names: tuple[str, ...], sysid: int, compid: int, avoid: int) -> bytes:
         kind = KINDS[str(self.rng.choice(names))]
         size = kind.cls.unpacker.size
         while True:
@@ -384,7 +384,7 @@ class FrameFuzzer:
                 m = self._decoder.decode(bytearray(frame))
             except Exception:
                 return frame
-            if getattr(m, "target_system", None) not in (0, target):
+            if getattr(m, "target_system", None) not in (0, avoid):
                 return frame
 
     def frame(self, towards: str, vehicle: int) -> bytes:
@@ -416,7 +416,7 @@ class FrameFuzzer:
         if kind == "wrong_sysid":
             return self._genuine(names, *other_src, other_target, special=False)
         if kind == "random_payload":
-            return self._random_payload(names, *other_src, other_target)
+            return self._random_payload(names, *other_src, vehicle)  # never addressed to the vehicle
         if kind == "mavlink1":
             special = r.random() < 0.5
             src, tgt = (own_src, target) if special else (other_src, other_target)

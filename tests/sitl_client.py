@@ -83,8 +83,9 @@ class Client:
         """Send the setpoint at rate_hz (wall) until the vehicle's own clock (time_boot_ms) has
         run sim_s: a loaded machine slows the simulator, not what it must have done meanwhile."""
         self.pump()
-        stamps = [m.time_boot_ms for m in self.latest.values() if hasattr(m, "time_boot_ms")]
-        start: int | None = max(stamps) if stamps else None
+        # counted from the first stamp that arrives now: ``latest`` may hold messages from
+        # before a wait() that did not store what it read
+        start: int | None = None
         wall_end = time.monotonic() + 60.0 + 4.0 * sim_s  # a hang guard only
         due = 0.0
         while (now := time.monotonic()) < wall_end:

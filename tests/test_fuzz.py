@@ -114,7 +114,7 @@ def test_a_flight_fuzzed_with_100k_frames_completes(tmp_path: Path) -> None:
     assert m.get("completed") is True, r.stderr_tail
     assert m["vehicles_lost"] == [], m["verdict"]
     # The exit status is the verdict's: 0 with nothing failing, 1 with the reason named.
-    assert r.exit_code == (0 if m["verdict"] == "" and not m["diverged"] else 1), (r.exit_code, m["verdict"])
+    assert r.exit_code == (0 if not m["verdict"] and not m["diverged"] else 1), (r.exit_code, m["verdict"])
     assert r.exit_code == 0, m["verdict"]
     assert r.setpoints > 7 * 50 * 8 and r.bad_setpoints == []
     # What was refused, counted on both sides.

@@ -21,14 +21,14 @@ DELAY_QUANTUM_S = 0.01  # measured delays are rounded up to this: the gains do n
 
 
 def loop_delay_s(s: Scenario, measured_s: float | None, lockstep: bool) -> float:
-    """The link delay the rule assumes: the config's, none for a lockstep simulator (a
-    setpoint acts at the stamp it answers), else TIMESYNC's rounded up to DELAY_QUANTUM_S."""
+    """The link delay the rule assumes: the config's, else TIMESYNC's rounded up to
+    DELAY_QUANTUM_S; unmeasured, DEFAULT_LINK_DELAY_S, or none for a lockstep simulator (a
+    setpoint acts at the stamp it answers, unless its fault pipes delay it: TIMESYNC, answered
+    in the simulator's time, measures that)."""
     if s.attitude.loop_delay_s is not None:
         return s.attitude.loop_delay_s
-    if lockstep:
-        return 0.0
     if measured_s is None or not math.isfinite(measured_s):
-        return DEFAULT_LINK_DELAY_S
+        return 0.0 if lockstep else DEFAULT_LINK_DELAY_S
     return DELAY_QUANTUM_S * math.ceil(max(measured_s, 0.0) / DELAY_QUANTUM_S - 1e-9)
 
 

@@ -1,22 +1,62 @@
-"""Link faults on purpose: loss, delay, jitter, duplication, reordering, corruption, cuts.
+"""Link faults on purpose: loss, delay, jitter, duplication, reordering, corruption, cuts;
+and a vehicle (or a man in the middle) that says what is not so.
 
 A ``FaultyPipe`` sits on one direction of one vehicle's link. Packets go in with the
 simulated time they were sent and come out when simulated time reaches their release time,
 so a delay is exact in simulated time however loaded the machine is. Seeded: the same spec
 and seed give the same faults.
 
-Spec (``--faults`` or a scenario's ``faults``), e.g.
+Spec (``--faults``, a scenario's ``faults`` or a flight config's ``sim.faults``), e.g.
 ``loss=0.1,delay=0.02,jitter=0.01,dup=0.01,reorder=0.05,corrupt=0.001,cut=30-35``;
 prefix keys with ``up.`` (vehicle -> client) or ``down.`` (client -> vehicle) for one
 direction, and select vehicles with ``@1,3:`` before the list (``@1:cut=10-15``).
+
+What the vehicle says, on the vehicle -> client direction only (where the attack sat: a
+``down.`` prefix is refused), at times T or windows T1-T2 of the same clock as the cuts
+(simulated time from boot, or from the scenario's start), each key repeatable:
+
+* ``nan=T`` / ``inf=T``: the first LOCAL_POSITION_NED at or after T (one sample) has every
+  position and velocity field NaN / +inf.
+* ``spike=T1-T2``: LOCAL_POSITION_NED's north position moved by ``spike_m`` (default 1e30 m)
+  for the window; ``spike_m=50`` makes it a jump an estimator reset could be.
+* ``clock_jump=T``: the first LOCAL_POSITION_NED at or after T stamped one hour ahead.
+* ``reboot=T``: the autopilot reboots: silent for ``REBOOT_S``, then back with its clock from
+  0, disarmed, its streams at their defaults and its sequence numbers from 0.
+* ``dup_sysid=T1-T2``: a second talker with the vehicle's system and component id and its own
+  sequence counter sends heartbeats that say disarmed, and its own telemetry (standing at its
+  origin, on a clock a quarter second behind the vehicle's).
+* ``spoof_heartbeat=T``: one forged HEARTBEAT from the vehicle's ids saying the autopilot's
+  hold mode (PX4 AUTO.LOITER, ArduPilot LOITER), armed as the vehicle is.
+* ``drift=PPM``: the vehicle's clock (time_boot_ms, TIMESYNC) runs PPM parts per million fast
+  (negative: slow), as a real autopilot's crystal does (about 50 ppm).
 """
 
 from __future__ import annotations
 
 import heapq
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+
+REBOOT_S = 2.0  # a reboot's silence: the autopilot booting (a real one takes seconds)
+CLOCK_JUMP_MS = 3_600_000  # clock_jump: one hour ahead
+SPIKE_M = 1e30  # spike's default offset: a float32 still holds it
+DRIFT_MAX_PPM = 1e4  # 1 %: far beyond any crystal, for tests that want it visible
+LINK_KEYS = ("loss", "delay", "jitter", "dup", "reorder", "corrupt", "cut")
+# What the vehicle says, faked on its way up: never on the client -> vehicle direction.
+VEHICLE_KEYS = (
+    "nan",
+    "inf",
+    "spike",
+    "spike_m",
+    "clock_jump",
+    "reboot",
+    "dup_sysid",
+    "spoof_heartbeat",
+    "drift",
+)
+Window = tuple[float, float]
 
 
 @dataclass(frozen=True)
@@ -27,11 +67,28 @@ class Faults:
     dup: float = 0.0  # probability a packet is sent twice
     reorder: float = 0.0  # probability a packet is held back one extra delay
     corrupt: float = 0.0  # probability one byte of a packet is flipped
-    cuts: tuple[tuple[float, float], ...] = ()  # [start, end) windows of simulated time
+    cuts: tuple[Window, ...] = ()  # [start, end) windows of simulated time
+    # What the vehicle says (up only), at times [s] or [start, end) windows of the cuts' clock
+    nan: tuple[float, ...] = ()
+    inf: tuple[float, ...] = ()
+    spike: tuple[Window, ...] = ()
+    spike_m: float = SPIKE_M
+    clock_jump: tuple[float, ...] = ()
+    reboot: tuple[float, ...] = ()
+    dup_sysid: tuple[Window, ...] = ()
+    spoof_heartbeat: tuple[float, ...] = ()
+    drift: float = 0.0  # ppm
 
     @property
     def active(self) -> bool:
-        return self != Faults()
+        """Any fault of the link itself (the pipe's work)."""
+        link = {k: getattr(self, k) for k in ("loss", "delay", "jitter", "dup", "reorder", "corrupt", "cuts")}
+        return any(bool(v) for v in link.values())
+
+    @property
+    def tampers(self) -> bool:
+        """Any fault of what the vehicle says (the server's work)."""
+        return any(bool(getattr(self, k)) for k in VEHICLE_KEYS if k not in ("spike_m",))
 
     def cut_at(self, t: float) -> bool:
         return any(a <= t < b for a, b in self.cuts)
@@ -44,15 +101,32 @@ class FaultSpecError(ValueError):
     pass
 
 
+def _window(key: str, value: str) -> Window:
+    a, b = (float(x) for x in value.split("-", 1))
+    if not b > a:
+        raise FaultSpecError(f"{key}={value}: expected start-end with end > start")
+    return a, b
+
+
+def _time(key: str, value: str) -> float:
+    t = float(value)
+    if not (math.isfinite(t) and t >= 0.0):
+        raise FaultSpecError(f"{key}={value}: expected a time in seconds >= 0")
+    return t
+
+
 def _apply(f: Faults, key: str, value: str) -> Faults:
     try:
         if key == "cut":
-            a, b = (float(x) for x in value.split("-", 1))
-            if not b > a:
-                raise FaultSpecError(f"cut={value}: expected start-end with end > start")
-            return replace(f, cuts=(*f.cuts, (a, b)))
+            return replace(f, cuts=(*f.cuts, _window(key, value)))
+        if key in ("spike", "dup_sysid"):
+            return replace(f, **{key: (*getattr(f, key), _window(key, value))})  # type: ignore[arg-type]
+        if key in ("nan", "inf", "clock_jump", "reboot", "spoof_heartbeat"):
+            return replace(f, **{key: (*getattr(f, key), _time(key, value))})  # type: ignore[arg-type]
         number = float(value)
     except ValueError as exc:
+        if isinstance(exc, FaultSpecError):
+            raise
         raise FaultSpecError(f"{key}={value}: expected a number ({exc})") from None
     if key in ("loss", "dup", "reorder", "corrupt"):
         if not 0.0 <= number <= 1.0:
@@ -60,10 +134,15 @@ def _apply(f: Faults, key: str, value: str) -> Faults:
     elif key in ("delay", "jitter"):
         if not 0.0 <= number <= 10.0:
             raise FaultSpecError(f"{key}={value}: expected seconds in [0, 10]")
+    elif key == "spike_m":
+        if not (math.isfinite(number) and 0.0 < abs(number) <= 1e38):
+            raise FaultSpecError(f"{key}={value}: expected metres, non-zero, within a float32 (1e38)")
+    elif key == "drift":
+        if not (math.isfinite(number) and abs(number) <= DRIFT_MAX_PPM):
+            raise FaultSpecError(f"{key}={value}: expected parts per million within +-{DRIFT_MAX_PPM:g}")
     else:
-        raise FaultSpecError(
-            f"unknown fault {key!r} (known: loss, delay, jitter, dup, reorder, corrupt, cut)"
-        )
+        known = ", ".join((*LINK_KEYS, *VEHICLE_KEYS))
+        raise FaultSpecError(f"unknown fault {key!r} (known: {known})")
     return replace(f, **{key: number})  # type: ignore[arg-type]
 
 
@@ -87,14 +166,44 @@ def parse_spec(spec: str, n_vehicles: int) -> list[tuple[Faults, Faults]]:
             direction, _, name = key.rpartition(".")
             if direction not in ("", "up", "down"):
                 raise FaultSpecError(f"{key}: direction must be up. or down.")
+            vehicle_says = name in VEHICLE_KEYS
+            if vehicle_says and direction == "down":
+                raise FaultSpecError(
+                    f"{key}: what the vehicle says is faked on the vehicle -> client direction only (up.)"
+                )
             for i in targets:
                 up, down = out[i]
                 if direction in ("", "up"):
                     up = _apply(up, name, value)
-                if direction in ("", "down"):
+                if direction in ("", "down") and not vehicle_says:
                     down = _apply(down, name, value)
                 out[i] = (up, down)
     return out
+
+
+@dataclass
+class Tamper:
+    """One vehicle's faked sayings: which timed faults are due, each once (seeded: nothing
+    here is random, the times are the spec's)."""
+
+    faults: Faults
+    fired: set[tuple[str, float]] = field(default_factory=set)
+
+    def due(self, kind: str, ts: float | None) -> bool:
+        """A one-shot fault of ``kind`` (nan, inf, clock_jump, reboot, spoof_heartbeat) whose
+        time has come at scenario time ts, not yet fired: fired now."""
+        if ts is None:
+            return False
+        for t in getattr(self.faults, kind):
+            if ts >= t - 1e-9 and (kind, t) not in self.fired:
+                self.fired.add((kind, t))
+                return True
+        return False
+
+    def within(self, kind: str, ts: float | None) -> bool:
+        """Inside one of the windows of ``kind`` (spike, dup_sysid) at scenario time ts."""
+        # (to a nanosecond: ts is a difference of two simulated times, off the grid by rounding)
+        return ts is not None and any(a - 1e-9 <= ts < b - 1e-9 for a, b in getattr(self.faults, kind))
 
 
 @dataclass
@@ -142,6 +251,10 @@ class FaultyPipe:
         while self._heap and self._heap[0][0] <= t + 1e-12:
             out.append(heapq.heappop(self._heap)[2])
         return out
+
+    def clear(self) -> None:
+        """Forget what is queued (a vehicle that rebooted never sends it)."""
+        self._heap.clear()
 
     def next_release(self) -> float | None:
         return self._heap[0][0] if self._heap else None

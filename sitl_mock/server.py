@@ -38,7 +38,7 @@ from .autopilot import (
 )
 from .disturbances import Loads
 from .dynamics import GRAVITY, Airframe, plant_params
-from .faults import NONE, Faults, FaultyPipe
+from .faults import CLOCK_JUMP_MS, NONE, REBOOT_S, Faults, FaultyPipe, Tamper
 from .geodesy import wire_position
 from .links import TcpServerLink, UdpLink
 from .motors import throttle_for
@@ -64,6 +64,8 @@ LAND_SPEED = 0.7  # m/s below it
 LAND_ALT = 5.0  # m
 MAX_RATE_HZ = 250.0
 ENGAGE_WINDOW_MS = 2000  # lockstep: answers this stale still engage a vehicle
+TWIN_CLOCK_LAG_S = 0.25  # dup_sysid: the second talker booted this much after the vehicle
+TWIN_SEQ_GAP = 128  # ... and its sequence counter its own, half the range from the vehicle's
 
 # Default streams [Hz], close to what PX4 SITL's onboard link and ArduPilot SITL send.
 DEFAULT_RATES = {
@@ -192,6 +194,14 @@ class VehicleLink:
         rng = np.random.default_rng([cfg.seed, i])
         self.up = FaultyPipe(up, rng)
         self.down = FaultyPipe(down, np.random.default_rng([cfg.seed, i, 1]))
+        self.tamper = Tamper(up)
+        self.boot_t = 0.0  # the simulated time its clock counts from (a reboot moves it)
+        self.booting_until = -math.inf  # rebooting: silent, deaf, until then
+        self.twin: Any = None  # dup_sysid: the second talker's codec, made when it first talks
+        self.twin_next_hb = 0.0
+        # spoof_heartbeat: a forger's codec, its own sequence counter (it cannot know ours)
+        self.forger = mav.MAVLink(self.sink, srcSystem=self.sysid, srcComponent=1)
+        self.forger.seq = 200
         self.counters = Counters()
         self.default_rates = {**DEFAULT_RATES, **(ARDUPILOT_RATES if cfg.personality == "ardupilot" else {})}
         self.intervals = dict(self.default_rates)
@@ -204,6 +214,21 @@ class VehicleLink:
         self._peek = mav.MAVLink(None)
         self._peek.robust_parsing = True
         self.encode_errors = 0
+
+    def clock_ms(self, t: float) -> int:
+        """Its time_boot_ms at simulated time t: from its (last) boot, at its crystal's rate."""
+        return round((t - self.boot_t) * 1000.0 * (1.0 + self.up.faults.drift * 1e-6))
+
+    def clock_ns(self, t: float) -> int:
+        return int((t - self.boot_t) * 1e9 * (1.0 + self.up.faults.drift * 1e-6))
+
+    def scenario_s(self, t: float) -> float | None:
+        """t on the faults' clock (the cuts'), None before it starts."""
+        origin = self.up.cut_origin
+        return None if origin is None else t - origin
+
+    def booting(self, t: float) -> bool:
+        return t < self.booting_until
 
     def decode(self, data: bytes) -> list[Any]:
         if self.datagrams:
@@ -447,9 +472,13 @@ class Fleet:
     def tick(self) -> None:
         """One telemetry tick: inputs, autopilot, physics, telemetry."""
         for v in self.links:
+            if v.tamper.due("reboot", v.scenario_s(self.t)):
+                self._reboot(v)
             if not self.cfg.lockstep:  # in lockstep, links are read at period boundaries only
                 self._receive(v)
             for data in v.down.pop_due(self.t):
+                if v.booting(self.t):
+                    continue  # nobody is listening yet
                 for m in v.decode(data):
                     self._handle(v, m)
         self._apply_autopilots()
@@ -504,6 +533,27 @@ class Fleet:
         if self.t < self.loads_t0 - 1e-9:
             return self._no_loads, 0.0
         return self.loads, self.t - self.loads_t0
+
+    def _reboot(self, v: VehicleLink) -> None:
+        """The autopilot restarts. In the air that means its motors stop: a flight controller
+        that reboots drives no ESC until it has booted (seconds), so the vehicle falls where it
+        was and comes back disarmed wherever it landed; nothing keeps it flying meanwhile.
+        Its clock starts again when it has booted, its streams are at their defaults, its
+        sequence numbers start at 0, what it had queued to send is gone. (Its local origin
+        stays where it was: the mock's estimator knows where it is at once.)"""
+        i = v.sysid - 1
+        personality = PERSONALITIES[self.cfg.personality]()
+        self.autopilots[i] = self._autopilot(i, personality, self.path.p.kind == PATH_COMPANION)
+        v.booting_until = self.t + REBOOT_S
+        v.boot_t = v.booting_until
+        v.mav.seq = 0
+        v.intervals = dict(v.default_rates)
+        v.next_due = dict.fromkeys(v.default_rates, 0.0)
+        v.up.clear()
+        v.lockstep_packets.clear()
+        v.engaged = False
+        v.released_stamp_ms = v.answered_ms = -1
+        self.log(f"sitl-mock: vehicle {i} reboots at t = {self.t:.3f} s (back at {v.booting_until:.3f} s)")
 
     def _receive(self, v: VehicleLink) -> None:
         for link in v.links:
@@ -746,7 +796,7 @@ class Fleet:
 
     def _timesync(self, v: VehicleLink, m: Any) -> None:
         if int(m.tc1) == 0:
-            self._send(v, v.encode(v.mav.timesync_send, int(self.t * 1e9), int(m.ts1)))
+            self._send(v, v.encode(v.mav.timesync_send, v.clock_ns(self.t), int(m.ts1)))
 
     def _attitude_target(self, v: VehicleLink, m: Any) -> None:
         sp = setpoint_from_attitude_target(m, self.t)
@@ -800,6 +850,11 @@ class Fleet:
         lockstep_boundary = self.cfg.lockstep and self.ticks % self.lockstep_every == 0
         for v in self.links:
             ap = self.autopilots[v.sysid - 1]
+            if v.booting(self.t):
+                ap.statustext.clear()
+                continue
+            if v.up.faults.tampers:
+                self._impostors(v, lockstep_boundary)
             for sev, text in ap.statustext:
                 self._statustext(v, sev, text)
             ap.statustext.clear()
@@ -813,17 +868,92 @@ class Fleet:
                     v.next_due[name] = self.t  # the stream starts the tick it may
                     continue
                 if due:
+                    honest = True
                     try:
-                        data = self._telemetry(v, name)
+                        if name == "LOCAL_POSITION_NED" and v.up.faults.tampers:
+                            data, honest = self._position_report(v)
+                        else:
+                            data = self._telemetry(v, name)
                     except (struct.error, OverflowError, ValueError):
                         v.encode_errors += 1  # a value no field can hold: that message is lost
                         continue
-                    if lockstep_stream and name == "LOCAL_POSITION_NED":
-                        v.lockstep_packets[data] = self.time_boot_ms
+                    if lockstep_stream and name == "LOCAL_POSITION_NED" and honest:
+                        # (a faked report is not waited for: the client is right to refuse it)
+                        v.lockstep_packets[data] = v.clock_ms(self.t)
                     self._send(v, data)
                     if hz > 0.0:
                         v.next_due[name] = max(v.next_due[name] + 1.0 / hz, self.t)
             self._flush(v)
+
+    def _position_report(self, v: VehicleLink) -> tuple[bytes, bool]:
+        """LOCAL_POSITION_NED as the faults make it say (nan, inf, spike, clock_jump), and
+        whether it is the truth."""
+        ts = v.scenario_s(self.t)
+        k = self._kinematics(v.sysid - 1)
+        pos, vel = list(k.pos_ned), list(k.vel_ned)
+        ms = v.clock_ms(self.t)
+        honest = True
+        for kind, value in (("nan", math.nan), ("inf", math.inf)):
+            if v.tamper.due(kind, ts):
+                pos, vel, honest = [value] * 3, [value] * 3, False
+        if v.tamper.within("spike", ts):
+            pos[0] += v.up.faults.spike_m
+            honest = False
+        if v.tamper.due("clock_jump", ts):
+            ms += CLOCK_JUMP_MS
+            honest = False
+        return v.encode(v.mav.local_position_ned_send, ms, *pos, *vel), honest
+
+    def _impostors(self, v: VehicleLink, lockstep_boundary: bool) -> None:
+        """Who else talks as this vehicle: a second talker (dup_sysid), a forged heartbeat."""
+        ts = v.scenario_s(self.t)
+        i = v.sysid - 1
+        ap = self.autopilots[i]
+        if v.tamper.due("spoof_heartbeat", ts):
+            base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mav.MAV_MODE_FLAG_SAFETY_ARMED if ap.armed else 0)
+            hold = ap.personality.modes[ap.personality.hold]
+            status = mav.MAV_STATE_ACTIVE if ap.armed else mav.MAV_STATE_STANDBY
+            self._send(
+                v,
+                v.encode(
+                    v.forger.heartbeat_send,
+                    mav.MAV_TYPE_QUADROTOR,
+                    ap.personality.autopilot,
+                    base,
+                    hold,
+                    status,
+                    3,
+                ),
+            )
+        if not v.tamper.within("dup_sysid", ts):
+            return
+        if v.twin is None:
+            v.twin = mav.MAVLink(v.sink, srcSystem=v.sysid, srcComponent=1)
+            v.twin.seq = (v.mav.seq + TWIN_SEQ_GAP) % 256
+            v.twin_next_hb = self.t
+        twin = v.twin
+        ms = max(0, v.clock_ms(self.t) - round(TWIN_CLOCK_LAG_S * 1000.0))
+        if self.t + 1e-9 >= v.twin_next_hb:  # disarmed, standing by, in its boot mode
+            v.twin_next_hb = self.t + 1.0
+            base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            boot = ap.personality.modes[ap.personality.hold]  # a vehicle standing by
+            self._send(
+                v,
+                v.encode(
+                    twin.heartbeat_send,
+                    mav.MAV_TYPE_QUADROTOR,
+                    ap.personality.autopilot,
+                    base,
+                    boot,
+                    mav.MAV_STATE_STANDBY,
+                    3,
+                ),
+            )
+        if self.ticks % max(1, round(self.cfg.tick_hz / 50.0)) == 0:  # its own 50 Hz telemetry
+            self._send(v, v.encode(twin.local_position_ned_send, ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+            self._send(
+                v, v.encode(twin.attitude_quaternion_send, ms, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, [0.0] * 4)
+            )
 
     def _kinematics(self, i: int) -> _Kin:
         """What the vehicle's estimator would report, in MAVLink's frames, once per tick."""
@@ -861,7 +991,7 @@ class Fleet:
         i = v.sysid - 1
         s = self.state
         ap = self.autopilots[i]
-        ms = self.time_boot_ms
+        ms = v.clock_ms(self.t)
         k = self._kinematics(i)
         roll, pitch, yaw = k.euler
         rates = k.rates_frd

@@ -50,6 +50,14 @@ LOST_LAND_WAIT_S = 5.0  # how long the end waits for vehicles that stay lost
 LEADER_WAIT_S = 0.003  # wall time a follower's tick may wait for the leader's same-time state
 LOCKSTEP_LEADER_WAIT_S = 0.03  # ... when a lockstep simulator sends it with theirs (unless lost)
 OFFSET_SAMPLES = 64
+# In the mission a vehicle's clock offset follows its crystal's drift (50 ppm: 3 ms over a
+# minute; more on a cheap board) from samples of its stamp against the leader's of the same
+# moment: both arrived within OFFSET_TOGETHER_S of each other, and within OFFSET_STEP_MS of the
+# newest sample taken (a drift moves it by microseconds a sample; a sample a period off, or a
+# stamp that jumped, is not the same moment). The median of the newest OFFSET_SAMPLES: no one
+# sample moves it.
+OFFSET_TOGETHER_S = 0.005
+OFFSET_STEP_MS = 5.0
 
 # phases
 CONNECTING, STREAMING, IDENTIFYING, MISSION, ENDING = (
@@ -109,6 +117,7 @@ class Flight(FlightIO):
         self._offboard: list[tuple[FlightVehicle, Any]] = []
         self._taking_off = False
         self._next_watch_t = -math.inf
+        self._next_watch_alive = -math.inf
         self._leader_cache: tuple[tuple[float, float], Kinematics] | None = None
         self._to_record: list[tuple[FlightVehicle, Any, float, float, int]] = []
         self._follower_batch: list[tuple[FlightVehicle, int, float, FollowerTick]] = []
@@ -131,6 +140,7 @@ class Flight(FlightIO):
         self._gain_notes: dict[str, str] = {}
         self.plan = plan_mission(s, self._ref_shift(), 0.0)  # replaced at mission start
         self._offset_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._offset_at_start: dict[str, float] = {}  # each clock's offset [ms] as the mission began
         # Telemetry read -> setpoint sent, per tick [s] (the benchmarks' figure).
         self.tick_latency_s: deque[float] = deque(maxlen=200_000)
 
@@ -313,6 +323,7 @@ class Flight(FlightIO):
                 v.session.lag_samples.clear()
                 v.session.lag_samples.extend(recent)
             self._log_world(v)
+            self._offset_at_start[v.name] = v.clock_offset_ms
         self._log_plan()
         self.phase = MISSION
 
@@ -450,7 +461,13 @@ class Flight(FlightIO):
         p, lp = v.session.telemetry.position, self.leader.session.telemetry.position
         if p is None or lp is None:
             return False
-        if self.leader.fleet_time_s(lp.stamp_ms) >= v.fleet_time_s(p.stamp_ms) - 1e-6:
+        # The same moment within a quarter period: clocks a millisecond apart (a stamp's
+        # rounding, an offset following a drift) are not waited out; the leader's previous
+        # report, a period behind, is
+        if (
+            self.leader.fleet_time_s(lp.stamp_ms)
+            >= v.fleet_time_s(p.stamp_ms) - 0.25 * self._period_ms * 1e-3
+        ):
             return False
         if v.pending_since is None:
             v.pending_since = wall
@@ -460,7 +477,9 @@ class Flight(FlightIO):
         s = v.session
         p, a = s.telemetry.position, s.telemetry.attitude
         assert p is not None and a is not None
-        if self.phase in (CONNECTING, STREAMING):
+        if self.phase in (CONNECTING, STREAMING) or (
+            self.phase == MISSION and self._same_moment_as_leader(v)
+        ):
             self._estimate_clock_offset(v)
         t = self._mission_time(v, p.stamp_ms)
         origin = v.origin_enu if v.origin_enu is not None else np.zeros(3)
@@ -565,9 +584,25 @@ class Flight(FlightIO):
             return -math.inf
         return v.fleet_time_s(stamp_ms) - self.t0_ms * 1e-3
 
+    def _same_moment_as_leader(self, v: FlightVehicle) -> bool:
+        """Whether v's newest stamp and the leader's are a sample of their clocks' offset in
+        the mission: both flying (a lost or rebooted leader drags nothing), arrived together,
+        and near the offset held."""
+        lead = self.leader
+        if v is lead or v.state != FLYING or lead.state != FLYING or lead.session.rebooted:
+            return False
+        p, lp = v.session.telemetry.position, lead.session.telemetry.position
+        if p is None or lp is None or v.session.rebooted:
+            return False
+        if abs(v.session.telemetry.position_wall - lead.session.telemetry.position_wall) > OFFSET_TOGETHER_S:
+            return False
+        newest = v.offset_samples[-1] if v.offset_samples else v.clock_offset_ms
+        return abs(p.stamp_ms - lp.stamp_ms - newest) <= OFFSET_STEP_MS
+
     def _estimate_clock_offset(self, v: FlightVehicle) -> None:
         """Its clock against the leader's, from stamps arriving together (median: robust to
-        jitter). Frozen once the mission starts, so a lost leader cannot drag it."""
+        jitter and to one bad sample). Before the mission from every pair; in it from pairs
+        that are the same moment (``_same_moment_as_leader``), so that drift is followed."""
         lp = self.leader.session.telemetry.position
         p = v.session.telemetry.position
         if v is self.leader or lp is None or p is None:
@@ -749,10 +784,16 @@ class Flight(FlightIO):
     def _watch(self) -> None:
         now = self._mission_now()
         # Once per control period of mission time: the checks read telemetry, and nothing
-        # new has arrived between two passes of the same period.
-        if now is None or now < self._next_watch_t:
+        # new has arrived between two passes of the same period. A fleet gone silent stops
+        # mission time with it: then once a period of the loop's own clock, or its loss would
+        # never be judged (a killed simulator left the loop waiting for ever).
+        period = 1.0 / self.s.rates.outer_hz
+        silent = self.alive_s - max(x.rx_alive_s for x in self.vehicles)
+        stalled = silent > self.s.flight.telemetry_timeout_s and self.alive_s >= self._next_watch_alive
+        if now is None or (now < self._next_watch_t and not stalled):
             return
-        self._next_watch_t = now + 0.5 / self.s.rates.outer_hz
+        self._next_watch_t = now + 0.5 * period
+        self._next_watch_alive = self.alive_s + period
         f = self.s.flight
         for v in self.vehicles:
             self._watch_trust(v)
@@ -773,9 +814,27 @@ class Flight(FlightIO):
         while s.alerts:
             what = s.alerts.popleft()
             self._event(v, what, fails=not what.startswith("refused"))
-        if s.rebooted and v.state in (FLYING, HOLDING, WAITING):
-            self._event(v, "rebooted mid-mission: released, told to land")
-            self._land(v)
+        if s.rebooted and not v.reboot_handled:
+            v.reboot_handled = True
+            self._rebase_clock(v)
+            if v.state not in (LANDING, LANDED):
+                self._event(v, f"rebooted mid-mission (was {v.state}): released, told to land")
+                self._land(v)
+
+    def _rebase_clock(self, v: FlightVehicle) -> None:
+        """A rebooted vehicle's clock starts again near 0: its offset is set so that its newest
+        stamp is the fleet's newest time (its mission time goes on, rather than thousands of
+        seconds back, which the loss watch would read as silence)."""
+        p = v.session.telemetry.position
+        others = [
+            x.fleet_time_s(x.session.telemetry.position.stamp_ms)
+            for x in self.vehicles
+            if x is not v and x.state != LOST and x.session.telemetry.position is not None
+        ]
+        if p is None or not others:
+            return
+        v.offset_samples.clear()
+        v.clock_offset_ms = p.stamp_ms - max(others) * 1000.0
 
     def _watch_divergence(self, v: FlightVehicle) -> None:
         if v.state != FLYING or v.kin is None:
@@ -829,6 +888,13 @@ class Flight(FlightIO):
             gone = now - (v.lost_at_s or now)
             if v.session.in_offboard and self.leader_lost_at is None and not self.mission_end_reason:
                 self._resume(v, f"link back after {gone:.1f} s, still in {v.session.mode_name}: resumed")
+            elif v is self.leader or self.leader_lost_at is not None:
+                # The formation is failing safe over the leader's loss: it has nothing to
+                # come back to, and is not left hovering in its autopilot's hold meanwhile
+                self._land(v)
+                self._event(
+                    v, f"link back after {gone:.1f} s, in {v.session.mode_name}: released, told to land"
+                )
             else:
                 v.state = RELEASED  # its own failsafe took it: still ours to land at the end
                 self._event(v, f"link back after {gone:.1f} s, in {v.session.mode_name}: released")
@@ -929,7 +995,7 @@ class Flight(FlightIO):
         now = self._mission_now()
         t = now if now is not None else math.nan
         name = v.name if v is not None else "fleet"
-        self.events.append(Event(t, name, what, fails))
+        self.events.append(Event(t, name, what, fails, self.alive_s))
         self.status.note(f"t = {t:6.2f} s  {name}: {what}")
         self.log_text(f"ql {name}: {what}"[:50], mav.MAV_SEVERITY_WARNING)
 
@@ -970,8 +1036,18 @@ class Flight(FlightIO):
             self._event(None, f"still flying at exit (last seen armed): {', '.join(self._last_seen(still))}")
 
     def _landing_view(self) -> list[Landing]:
+        # Lost is silence on the loop's own clock, not the state: telling a lost vehicle to
+        # land makes it LANDING, and a fleet that died must not then be waited for as if it
+        # could answer (a killed simulator held the exit for the whole disarm timeout)
+        quiet = max(self.s.flight.telemetry_timeout_s, self._wall_loss_s)
         return [
-            Landing(v.name, v.armed_by_us, v.taken_over, v.session.confirmed_disarmed, v.state == LOST)
+            Landing(
+                v.name,
+                v.armed_by_us,
+                v.taken_over,
+                v.session.confirmed_disarmed,
+                v.state == LOST or self.alive_s - v.rx_alive_s > quiet,
+            )
             for v in self.vehicles
         ]
 
@@ -1001,11 +1077,19 @@ class Flight(FlightIO):
             "flown": "mavlink",
             "completed": completed,
             "interrupted": interrupted,
-            "events": [{"t_s": e.t_mission_s, "vehicle": e.vehicle, "what": e.what} for e in self.events],
+            "events": [
+                {"t_s": e.t_mission_s, "vehicle": e.vehicle, "what": e.what, "loop_s": e.loop_s}
+                for e in self.events
+            ],
             "loop_delay_ms": delays,
             "prediction": self.s.flight.prediction,
             "vehicles_lost": sorted({e.vehicle for e in self.events if e.what.startswith("lost")}),
             "tick_latency_ms": _percentiles(self.tick_latency_s),
+            # each clock against the leader's [ms]: as the mission began and as it ended (drift)
+            "clock_offset_ms": {
+                v.name: {"start": self._offset_at_start.get(v.name), "end": v.clock_offset_ms}
+                for v in self.vehicles
+            },
         }
         offset = self._scenario_offset_s()
         extra["scenario_clock_offset_s"] = offset

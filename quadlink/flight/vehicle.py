@@ -36,6 +36,7 @@ class Event:
     vehicle: str
     what: str
     fails: bool = True  # the flight did not go as it should (a refused packet alone does not)
+    loop_s: float | None = None  # the flight loop's own clock (FlightIO.alive_s) when it happened
 
 
 @dataclass
@@ -73,6 +74,7 @@ class FlightVehicle:
     rx_alive_s: float = 0.0  # FlightIO.alive_s when its newest telemetry arrived
     land_at_s: float | None = None  # held by a failsafe: land at this mission time
     identified: ResponseModel | None = None  # ... and what it measured
+    reboot_handled: bool = False  # its reboot has been reported and acted on
 
     @property
     def name(self) -> str:

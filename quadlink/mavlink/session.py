@@ -156,8 +156,11 @@ class Session:
     def left_offboard(self) -> bool:
         """Out of offboard by its two newest heartbeats (a single spoofed one is not a pilot)."""
         hbs = list(self.heartbeats)[-2:]
-        return len(hbs) == 2 and not any(
-            modes.follows_setpoints(h.autopilot, h.base_mode, h.custom_mode) for h in hbs
+        # With a second talker on its id, no heartbeat says who took it: it stays ours to land
+        return (
+            len(hbs) == 2
+            and not self.conflict
+            and not any(modes.follows_setpoints(h.autopilot, h.base_mode, h.custom_mode) for h in hbs)
         )
 
     @property

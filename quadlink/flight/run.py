@@ -52,12 +52,13 @@ LOCKSTEP_LEADER_WAIT_S = 0.03  # ... when a lockstep simulator sends it with the
 OFFSET_SAMPLES = 64
 # In the mission a vehicle's clock offset follows its crystal's drift (50 ppm: 3 ms over a
 # minute; more on a cheap board) from samples of its stamp against the leader's of the same
-# moment: both arrived within OFFSET_TOGETHER_S of each other, and within OFFSET_STEP_MS of the
-# newest sample taken (a drift moves it by microseconds a sample; a sample a period off, or a
-# stamp that jumped, is not the same moment). The median of the newest OFFSET_SAMPLES: no one
-# sample moves it.
+# moment: both arrived within OFFSET_TOGETHER_S of each other, and within OFFSET_NEAR_PERIODS of
+# a control period of the offset held (a drift moves it by microseconds a sample, and the
+# median trails a 5000 ppm drift by 3 ms; a sample a period off, the leader's report of this
+# moment lost, or a stamp that jumped, is not the same moment). The median of the newest
+# OFFSET_SAMPLES: no one sample moves it.
 OFFSET_TOGETHER_S = 0.005
-OFFSET_STEP_MS = 5.0
+OFFSET_NEAR_PERIODS = 0.4
 
 # phases
 CONNECTING, STREAMING, IDENTIFYING, MISSION, ENDING = (
@@ -596,8 +597,7 @@ class Flight(FlightIO):
             return False
         if abs(v.session.telemetry.position_wall - lead.session.telemetry.position_wall) > OFFSET_TOGETHER_S:
             return False
-        newest = v.offset_samples[-1] if v.offset_samples else v.clock_offset_ms
-        return abs(p.stamp_ms - lp.stamp_ms - newest) <= OFFSET_STEP_MS
+        return abs(p.stamp_ms - lp.stamp_ms - v.clock_offset_ms) <= OFFSET_NEAR_PERIODS * self._period_ms
 
     def _estimate_clock_offset(self, v: FlightVehicle) -> None:
         """Its clock against the leader's, from stamps arriving together (median: robust to

@@ -119,7 +119,8 @@ def test_a_flight_fuzzed_with_100k_frames_completes(tmp_path: Path) -> None:
     assert r.setpoints > 7 * 50 * 8 and r.bad_setpoints == []
     # What was refused, counted on both sides.
     refused = {what for v in m["refused"].values() for what in v}
-    assert {"LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "HOME_POSITION"} <= refused, refused
+    # the fuzz's frames on the vehicles' own system come from other components: not believed
+    assert "telemetry from another component" in refused, refused
     assert sum(v["bad"] for v in m["links"].values()) > 5_000
     c = r.sitl_counters
     assert len(c) == 7, "sitl_mock did not report its counters"

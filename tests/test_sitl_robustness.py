@@ -108,7 +108,9 @@ def test_fuzzed_vehicle_keeps_answering_over_udp() -> None:
         port = fleet.links[0].links[0].local[1]
         for p in _valid_packets(rng, 3000):
             c.conn.port.sendto(_mutate(rng, p), ("127.0.0.1", port))
-        assert c.command(512, 148) == 0
+        # asked again as a ground station would: 3000 datagrams at once may overflow the
+        # socket's buffer on a loaded machine, and a dropped command is the kernel's, not ours
+        assert _command_answered(c, 512, 148) == 0
         assert fleet.links[0].counters.bad_data > 100
         c.close()
 
@@ -244,3 +246,12 @@ def test_more_than_forty_vehicles_do_not_cross_talk() -> None:
     send = {cfg.endpoint_ports(i)[1] for i in range(45)}
     assert not listen & send
     assert FleetConfig(n=7, base_port=14540).endpoint_ports(3) == (14583, 14543)  # PX4 SITL's
+
+
+def _command_answered(c: Client, cmd: int, *params: float, tries: int = 6) -> int:
+    for _ in range(tries - 1):
+        try:
+            return c.command(cmd, *params, timeout=2.0)
+        except TimeoutError:
+            continue
+    return c.command(cmd, *params, timeout=10.0)

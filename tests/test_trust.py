@@ -15,6 +15,7 @@ from quadlink.flightdata import Kinematic
 from quadlink.mavlink.connection import Link
 from quadlink.mavlink.session import Session
 from quadlink.mavlink.trust import (
+    AHEAD_MS,
     JUMP_MS,
     RESET_SAMPLES,
     WRAP_MS,
@@ -56,6 +57,16 @@ def test_a_reboot_and_a_resumed_link_are_confirmed_by_the_next_stamp() -> None:
     assert _verdicts([1000, 1000 + JUMP_MS + 500, 1000 + JUMP_MS + 520]) == ["new", "held", "resumed"]
 
 
+def test_a_stamp_forged_a_second_ahead_moves_no_clock() -> None:
+    """Within the 2 s a reboot is told by, but far beyond a stream's period: held, and the
+    genuine stream that goes on refuses it as an outlier."""
+    track = StampTrack()
+    for s in (1000, 1020):
+        track.accept(s)
+    assert track.accept(1020 + AHEAD_MS + 300)[0] == "held"
+    assert track.accept(1040) == ("new", 1040) and track.outliers == 1
+
+
 def test_positions_beyond_physics_are_refused() -> None:
     prev = (1.0, Z3, Z3)
     assert implausible_position(np.array([math.nan, 0, 0]), Z3, prev, 1.02) == "not a finite number"
@@ -79,6 +90,9 @@ def test_attitudes_beyond_physics_are_refused() -> None:
     assert "length" in implausible_attitude((0.5, 0.0, 0.0, 0.0), Z3)
     assert "length" in implausible_attitude((math.nan, 0.0, 0.0, 0.0), Z3)
     assert "rate" in implausible_attitude(None, np.array([0.0, 40.0, 0.0]))
+    assert implausible_attitude(None, Z3, (math.nan, 0.0, 0.0)) == "not a finite number"
+    assert "ranges" in implausible_attitude(None, Z3, (0.0, 1e6, 0.0))
+    assert implausible_attitude(None, Z3, (math.pi, -math.pi / 2, -math.pi)) == ""
     assert implausible_attitude(None, np.array([0.0, math.inf, 0.0])) == "not a finite number"
 
 

@@ -262,9 +262,11 @@ class Flight(FlightIO):
         for v in self.vehicles:
             v.stream_first_ms = v.stream_last_ms = -1
         self._wait_for_stream()
-        self._command_all("arming", lambda v: v.session.arm(True))
+        # Ours to land from the moment the arm is sent: a refusal or a time-out elsewhere in
+        # the fleet (or Ctrl-C meanwhile) must not leave the ones that did arm uncommanded
         for v in self.vehicles:
             v.armed_by_us = True
+        self._command_all("arming", lambda v: v.session.arm(True))
         if f.start == "takeoff":
             self._takeoff()
         # PX4 takes OFFBOARD only from a stream it has seen unbroken for a second: arming or a
@@ -820,10 +822,14 @@ class Flight(FlightIO):
         while s.alerts:
             what = s.alerts.popleft()
             self._event(v, what, fails=not what.startswith("refused"))
+        if s.position_reboots > v.rebased and s.positions_since_reboot > 0:
+            v.rebased = s.position_reboots  # the newest position is the new timeline's
+            self._rebase_clock(v)
         if s.rebooted and not v.reboot_handled:
             v.reboot_handled = True
-            self._rebase_clock(v)
-            if v.state not in (LANDING, LANDED):
+            if v.taken_over:
+                self._event(v, f"rebooted mid-mission (a pilot's, {v.state}): left alone")
+            elif v.state not in (LANDING, LANDED):
                 self._event(v, f"rebooted mid-mission (was {v.state}): released, told to land")
                 self._land(v)
 
@@ -892,7 +898,12 @@ class Flight(FlightIO):
                 return
             v.back_wall = None
             gone = now - (v.lost_at_s or now)
-            if v.session.in_offboard and self.leader_lost_at is None and not self.mission_end_reason:
+            if v.taken_over:  # a pilot's, whatever it is in now: never commanded
+                v.state = RELEASED
+                self._event(
+                    v, f"link back after {gone:.1f} s, in {v.session.mode_name}: a pilot's, left alone"
+                )
+            elif v.session.in_offboard and self.leader_lost_at is None and not self.mission_end_reason:
                 self._resume(v, f"link back after {gone:.1f} s, still in {v.session.mode_name}: resumed")
             elif v is self.leader or self.leader_lost_at is not None:
                 # The formation is failing safe over the leader's loss: it has nothing to
@@ -994,6 +1005,8 @@ class Flight(FlightIO):
             v.session.command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 5)
 
     def _land(self, v: FlightVehicle) -> None:
+        if v.taken_over:  # the last guard: a vehicle a pilot took is never commanded
+            return
         v.state = LANDING
         v.session.land()
 

@@ -75,6 +75,7 @@ class FlightVehicle:
     land_at_s: float | None = None  # held by a failsafe: land at this mission time
     identified: ResponseModel | None = None  # ... and what it measured
     reboot_handled: bool = False  # its reboot has been reported and acted on
+    rebased: int = 0  # the session's position reboots its clock offset was rebased for
 
     @property
     def name(self) -> str:

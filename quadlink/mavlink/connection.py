@@ -25,6 +25,7 @@ SOURCE_COMPONENT = 191  # MAV_COMP_ID_ONBOARD_COMPUTER: an offboard controller
 
 
 RCVBUF_BYTES = 4 << 20
+MAX_PEERS = 4  # udpin: the most addresses replies go to (a vehicle, its ground-station link)
 
 Refused = Callable[[str], None]
 
@@ -122,15 +123,38 @@ class Link:
                 break  # a UDP peer that went away (ICMP refused) or a reset TCP link
             if not data:
                 break  # TCP: the vehicle closed the link
-            if udp and getattr(self.conn, "udp_server", False):
-                # As pymavlink's own recv does: replies go to whoever spoke to us.
-                self.conn.clients.add(addr)
-                self.conn.clients_last_alive[addr] = time.time()
+            before = len(out)
             # Decoding here, not through mavutil's recv_msg, skips its per-message
             # bookkeeping (a third of the flight loop's time at 50 vehicles).
-            for m in (self._datagram(data) if udp else None) or self.conn.mav.parse_buffer(data) or ():
+            msgs = self._datagram(data) if udp else None
+            if msgs is None:
+                if udp:  # a datagram is whole: a truncated one must not eat the next one's start
+                    self._reset_parser()
+                msgs = self.conn.mav.parse_buffer(data) or []
+            for m in msgs:
                 self._took(m, out)
+            if udp and len(out) > before and getattr(self.conn, "udp_server", False):
+                self._remember_peer(addr)
         return out
+
+    def _remember_peer(self, addr: Any) -> None:
+        """As pymavlink's own recv does, replies go to whoever spoke to us, but only to a peer
+        that sent something believed, and to the newest few: datagrams sprayed from many
+        ports would otherwise make every send go to all of them."""
+        clients, alive = self.conn.clients, self.conn.clients_last_alive
+        clients.add(addr)
+        alive[addr] = time.time()
+        while len(clients) > MAX_PEERS:
+            oldest = min(clients, key=lambda a: alive.get(a, 0.0))
+            clients.discard(oldest)
+            alive.pop(oldest, None)
+
+    def _reset_parser(self) -> None:
+        parser = self.conn.mav
+        parser.buf = bytearray()
+        parser.buf_index = 0
+        parser.expected_length = mav.HEADER_LEN_V1 + 2  # where pymavlink starts a packet
+        parser.have_prefix_error = False
 
     def _datagram(self, data: bytes) -> list[Any] | None:
         """A UDP datagram of whole MAVLink 2 packets, decoded packet by packet without

@@ -120,6 +120,8 @@ class Session:
         self.refused: dict[str, int] = {}
         self.alerts: deque[str] = deque(maxlen=64)
         self.rebooted = False
+        self.position_reboots = 0  # reboots the position stream confirmed ...
+        self.positions_since_reboot = 0  # ... and the positions taken since the newest
         self.conflict = False
         self.heartbeats: deque[Heartbeat] = deque(maxlen=4)  # the newest few, oldest first
         self._stamps = {"position": StampTrack(), "attitude": StampTrack()}
@@ -180,6 +182,11 @@ class Session:
             self._heartbeat(m, wall)
             return
         if self.heartbeat is None or src != self.heartbeat.sysid:
+            return
+        if m.get_srcComponent() != self.heartbeat.compid:
+            # a camera, a gimbal, a companion computer (or a forger) on the vehicle's system:
+            # not the autopilot, whose state is what is flown on
+            self._refuse("telemetry from another component", f"component {m.get_srcComponent()}", wall)
             return
         self._sequence(m, wall)
         handler = _HANDLERS.get(kind)
@@ -255,9 +262,14 @@ class Session:
             self._refuse(f"{stream} stamp", f"time_boot_ms {track.last_outlier} ms off its clock", wall)
         if verdict in ("old", "held"):
             return None
+        if verdict == "reboot" and stream == "position":
+            # per reboot, on the position stream's own word (the attitude stream may confirm
+            # first, while the newest position is still the old timeline's)
+            self.position_reboots += 1
+            self.positions_since_reboot = 0
+            self._positions.forget()
         if verdict == "reboot" and not self.rebooted:
             self.rebooted = True
-            self._positions.forget()
             self.alert("reboot", f"rebooted: its clock went back to {raw_ms / 1000.0:.1f} s", wall, 1e9)
         return stamp
 
@@ -286,11 +298,14 @@ class Session:
         self.telemetry.position_wall = wall
         self.telemetry.position_stamps.append(p.stamp_ms)
         self.new_position = True
+        self.positions_since_reboot += 1
 
     def _attitude(self, m: Any, wall: float) -> None:
-        q = (m.q1, m.q2, m.q3, m.q4) if m.get_type() == "ATTITUDE_QUATERNION" else None
+        quaternion = m.get_type() == "ATTITUDE_QUATERNION"
+        q = (m.q1, m.q2, m.q3, m.q4) if quaternion else None
+        euler = None if quaternion else (m.roll, m.pitch, m.yaw)
         rates = np.array([m.rollspeed, m.pitchspeed, m.yawspeed], dtype=np.float64)
-        why = implausible_attitude(q, rates)
+        why = implausible_attitude(q, rates, euler)
         if why:
             self._refuse(m.get_type(), why, wall)
             return

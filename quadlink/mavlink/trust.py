@@ -1,9 +1,9 @@
 """What a link says is untrusted: the checks that decide whether a message may be believed.
 
-* ``StampTrack``: a stream's time_boot_ms, unwrapped at 2^32 ms. A stamp that jumps (back:
-  a reboot or garbage; forward: a resumed link or garbage) is refused until the next one
-  confirms the new timeline; then it is a reboot, or a link that came back. One bad stamp
-  thus moves no clock.
+* ``StampTrack``: a stream's time_boot_ms, unwrapped at 2^32 ms. A stamp that jumps (back
+  more than 2 s: a reboot or garbage; ahead more than 0.3 s: a resumed link, a slow stream,
+  or garbage) is refused until the next one confirms the new timeline; then it is a reboot,
+  or a link that came back. One bad stamp thus moves no clock.
 * ``implausible_position`` / ``implausible_attitude``: non-finite numbers, values beyond a
   quadrotor's physics (positions beyond 100 km of the origin, 100 m/s, a velocity change
   beyond 100 m/s^2 plus a touchdown's 3 m/s between two samples, a position that jumps away
@@ -30,13 +30,17 @@ from numpy.typing import NDArray
 Array = NDArray[np.float64]
 
 WRAP_MS = 1 << 32  # time_boot_ms is a uint32 of milliseconds: it wraps after 49.7 days
-JUMP_MS = 2000  # a stamp further than this from the last one is a jump, to be confirmed
+JUMP_MS = 2000  # a stamp further back than this is a jump (a reboot?), to be confirmed ...
+AHEAD_MS = 300  # ... and one further ahead than this (15 samples at 50 Hz): one forged stamp
+# 0.3-2 s ahead would otherwise move the vehicle's clock, the mission's, and skip the checks
+# that compare a position with the one before
 POSITION_MAX_M = 1e5
 SPEED_MAX_M_S = 100.0
 ACCEL_MAX_M_S2 = 100.0  # between two samples: beyond a quadrotor in flight ...
 TOUCHDOWN_M_S = 3.0  # ... plus a fall stopped by the ground within one sample (a hard landing)
 JUMP_SLACK_M = 0.5  # a position may land this far (plus 10 m/s x dt) from where its velocity took it
 QUAT_NORM_TOL = 0.05
+EULER_SLACK = 0.01  # [rad] past +-pi (roll, yaw) and +-pi/2 (pitch): float32 rounding
 RATE_MAX_RAD_S = 35.0  # 2000 deg/s: a gyro's full scale
 RESET_SAMPLES = 25  # consecutive refused positions that agree with each other: an estimator reset
 
@@ -72,7 +76,7 @@ class StampTrack:
             self.pending = None
             self.last = u
             return ("reboot" if back else "resumed"), u
-        if 0 < d <= JUMP_MS:
+        if 0 < d <= AHEAD_MS:
             self._drop_pending()
             self.last = u
             return "new", u
@@ -117,8 +121,23 @@ def implausible_position(pos: Array, vel: Array, prev: tuple[float, Array, Array
     return ""
 
 
-def implausible_attitude(q: tuple[float, float, float, float] | None, rates: Array) -> str:
-    """Why an attitude (its quaternion, where sent, and body rates [rad/s]) cannot be believed."""
+def implausible_attitude(
+    q: tuple[float, float, float, float] | None,
+    rates: Array,
+    euler: tuple[float, float, float] | None = None,
+) -> str:
+    """Why an attitude (its quaternion, or ATTITUDE's roll, pitch, yaw [rad], and body rates
+    [rad/s]) cannot be believed."""
+    if euler is not None:
+        roll, pitch, yaw = euler
+        if not all(math.isfinite(x) for x in euler):
+            return "not a finite number"
+        if (
+            abs(roll) > EULER_SLACK + math.pi
+            or abs(yaw) > EULER_SLACK + math.pi
+            or abs(pitch) > EULER_SLACK + math.pi / 2
+        ):
+            return f"roll, pitch, yaw {roll:.3g}, {pitch:.3g}, {yaw:.3g} rad outside their ranges"
     if q is not None:
         norm = math.sqrt(sum(c * c for c in q))
         if not math.isfinite(norm) or abs(norm - 1.0) > QUAT_NORM_TOL:

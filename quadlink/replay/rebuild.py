@@ -249,7 +249,7 @@ def taken_positions(kin: Kinematic) -> NDArray[np.int64]:
     n = kin.stamp_ms.size
     if n == 0 or not np.all(np.isfinite(kin.stamp_ms)):
         return np.arange(n, dtype=np.int64)
-    track, gate, rebooted = StampTrack(), PositionGate(), False
+    track, gate = StampTrack(), PositionGate()
     keep = []
     for i in range(n):
         trial = replace(track)
@@ -262,8 +262,7 @@ def taken_positions(kin: Kinematic) -> NDArray[np.int64]:
         track = trial
         if verdict in ("old", "held"):
             continue
-        if verdict == "reboot" and not rebooted:
-            rebooted = True
+        if verdict == "reboot":
             gate.forget()
         if gate.judge(u * 1e-3, kin.pos_local_enu[i], kin.vel_enu[i])[0] != "refuse":
             keep.append(i)

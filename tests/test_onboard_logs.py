@@ -285,7 +285,7 @@ def test_a_truncated_log_is_read_up_to_the_cut(
     whole = read(flights[kind].log).vehicles[1]
     data = flights[kind].log.read_bytes()
     cut = tmp_path / f"cut{flights[kind].log.suffix}"
-    cut.write_bytes(data[: len(data) * 3 // 5 + 7])  # somewhere inside a record
+    cut.write_bytes(data[: _inside_a_record(data, len(data) * 3 // 5, kind)])
     log = read(cut)
     assert len(log.problems) == 1 and "truncated" in log.problems[0] and str(cut) in log.problems[0]
     part = log.vehicles[1]
@@ -294,6 +294,19 @@ def test_a_truncated_log_is_read_up_to_the_cut(
     np.testing.assert_array_equal(part.kinematic.pos_local_enu, whole.kinematic.pos_local_enu[:n])
     read_up_to = float(log.problems[0].split("read up to t = ")[1].split()[0])
     assert part.kinematic.t_s[-1] - 1e-3 <= read_up_to < part.kinematic.t_s[-1] + 0.021  # one record on
+
+
+def _inside_a_record(data: bytes, near: int, kind: str) -> int:
+    """A length that ends inside the first record starting at or after byte ``near`` (a fixed
+    offset may fall on a boundary: the log's content follows the flight's timing)."""
+    if kind == "px4":  # ULog: a 16-byte header, then records of (uint16 size, uint8 type, payload)
+        i = 16
+        while i < near:
+            i += 3 + int.from_bytes(data[i : i + 2], "little")
+        assert int.from_bytes(data[i : i + 2], "little") >= 2
+        return i + 3 + 1
+    i = data.index(b"\xa3\x95", near)  # dataflash: each record starts with 0xA3 0x95, type
+    return i + 4
 
 
 @pytest.mark.parametrize(

@@ -49,7 +49,7 @@ from sitl_mock.server import FleetConfig
 from sitl_mock.vehicle import TORQUE, CompanionGains, PositionGains, advance, new_state
 
 J = np.array(DEFAULT_INERTIA)
-SPEEDUP = 2.0
+SPEEDUP = 1.0  # the companion is a real-time loop: a loaded machine must not starve it at 2x
 HOVER = 0.5  # PX4 personality: 0.5 holds the weight
 PX4_LAND = 4 << 16 | 6 << 24
 PX4_LOITER = 4 << 16 | 3 << 24

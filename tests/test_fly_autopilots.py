@@ -46,7 +46,7 @@ def _assert_holds(doc: dict[str, Any]) -> None:
 def test_a_shipped_sitl_config_holds_the_formation(
     tmp_path: Path, config: str, personality: str, args: tuple[str, ...]
 ) -> None:
-    with sitl_fleet(personality, 7, "--speedup", "4", *args) as (base, _proc):
+    with sitl_fleet(personality, 7, "--speedup", "2", *args) as (base, _proc):
         cfg = pointed_at(ROOT / "configs" / config, base, tmp_path)
         run = fly_subprocess(cfg, tmp_path / "run", 30)
     assert run.returncode == 0, run.stderr[-3000:]

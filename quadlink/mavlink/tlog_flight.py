@@ -107,6 +107,9 @@ def _vehicle_ids(log: Tlog) -> list[int]:
     return sorted(ids)
 
 
+_AUTOPILOT_COMPONENT = 1  # MAV_COMP_ID_AUTOPILOT1
+
+
 def _sends_telemetry(log: Tlog, sysid: int) -> bool:
     return any((c := log.columns.get(n)) is not None and bool(np.any(c.sysid == sysid)) for n in _TELEMETRY)
 
@@ -149,6 +152,10 @@ def _vehicle(log: Tlog, sysid: int) -> VehicleLog:
         if np.any(ap):
             hb = _take(hb, ap)
             comps = sorted({int(x) for x in hb.compid})
+            if _AUTOPILOT_COMPONENT in comps:
+                # as the session listens: the autopilot's component only (a camera's, or a
+                # forger's, telemetry on the system id is not the vehicle's)
+                comps = [_AUTOPILOT_COMPONENT]
             autopilot = _AUTOPILOTS.get(int(hb.fields["autopilot"][0]))
     v = VehicleLog(sysid, "tlog", autopilot)
     v.kinematic = _kinematic(_rows(log, "LOCAL_POSITION_NED", sysid, comps))

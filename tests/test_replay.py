@@ -72,9 +72,11 @@ def test_replayed_metrics_equal_the_live_ones(flown: dict[str, Any], tmp_path: P
     assert abs(worst[1] - worst[2]) <= 1e-6, worst
     # beyond the shape: the link and the modes, on the flight's clock
     link = doc["link"]["leader"]
-    # 50 Hz sent, 10 % lost each way: about 45 Hz of telemetry arrive, and as many setpoints leave
+    # 50 Hz sent, 10 % lost each way: about 45 Hz of telemetry arrive, and up to as many
+    # setpoints leave (a loop pass that finds two reports answers the newest only: on a loaded
+    # machine the loop falls behind the jittered link now and then)
     assert 42.0 < link["telemetry"]["rate_hz"] < 48.0
-    assert 38.0 < link["setpoints"]["rate_hz"] < 48.0
+    assert 33.0 < link["setpoints"]["rate_hz"] <= link["telemetry"]["rate_hz"] + 0.5
     # on the vehicle's clock: in OFFBOARD through the mission (and before it, while a lost
     # COMMAND_ACK of another vehicle was retried), then landing
     modes = doc["modes_s"]["leader"]

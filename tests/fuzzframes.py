@@ -389,7 +389,27 @@ class FrameFuzzer:
 
     def frame(self, towards: str, vehicle: int) -> bytes:
         """One datagram towards ``quadlink`` (as if from vehicle ``vehicle``'s link) or towards
-        the ``vehicle`` (as if from a ground station); vehicle is the system id (1..n)."""
+        the ``vehicle`` (as if from a ground station); vehicle is the system id (1..n). Never
+        one that decodes as the vehicle's autopilot itself: a mutation whose 16-bit CRC still
+        matches (1 in 65,536) would be a forged heartbeat, which only signing keeps out."""
+        while True:
+            data = self._frame(towards, vehicle)
+            if towards != "quadlink" or not self._as_autopilot(data, vehicle):
+                return data
+
+    def _as_autopilot(self, data: bytes, vehicle: int) -> bool:
+        parser = mav.MAVLink(None)
+        parser.robust_parsing = True
+        try:
+            msgs = parser.parse_buffer(data) or []
+        except Exception:
+            return False
+        return any(
+            m.get_type() != "BAD_DATA" and m.get_srcSystem() == vehicle and m.get_srcComponent() == 1
+            for m in msgs
+        )
+
+    def _frame(self, towards: str, vehicle: int) -> bytes:
         kind = MUTATIONS[int(self.rng.integers(0, len(MUTATIONS)))]
         self.counts[kind] = self.counts.get(kind, 0) + 1
         if kind == "concatenated":

@@ -102,7 +102,7 @@ def test_many_origins_one_geodetic_frame() -> None:
         a, b = Client(f"udpin:127.0.0.1:{base}", 1), Client(f"udpin:127.0.0.1:{base + 1}", 2)
         for c in (a, b):
             c.wait("HEARTBEAT")
-            assert c.command(512, 242) == 0  # REQUEST_MESSAGE HOME_POSITION
+            assert c.command(512, 242, timeout=30.0) == 0  # REQUEST_MESSAGE HOME_POSITION (a hang guard)
             c.pump(0.3)
             lp = c.latest["LOCAL_POSITION_NED"]
             assert (lp.x, lp.y, lp.z) == pytest.approx((0.0, 0.0, 0.0), abs=1e-6)

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from quadlink import cli
@@ -114,3 +115,12 @@ class TlogTail:
                 return now
             time.sleep(0.02)
         raise AssertionError(f"{self.path}: mission time {mission_s} s never logged")
+
+
+def read_tlog(path: Path) -> list[Any]:
+    """Every message of a tlog, read by pymavlink (the field's reader, not ours)."""
+    log = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+    out = []
+    while (m := log.recv_match()) is not None:
+        out.append(m)
+    return out

@@ -39,6 +39,8 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from pymavlink.generator.mavcrc import x25crc
 
+from tests.sitlfleet import stop
+
 ROOT = Path(__file__).resolve().parents[1]
 
 # Values the decode checks must refuse. 3.0e38 is finite and fits a float32 (the largest is
@@ -658,13 +660,7 @@ def fuzz_flight(
                 wall_end = time.monotonic()
         code = proc.wait()
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGINT)
-            try:
-                proc.wait(30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(10)
+        stop(proc, signal.SIGINT, 30.0)
         sock.close()
     metrics_path = out / "metrics.json"
     metrics = json.loads(metrics_path.read_text(encoding="utf-8")) if metrics_path.exists() else {}

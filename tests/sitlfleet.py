@@ -44,13 +44,18 @@ def sitl_fleet(
                 break
         yield base, proc
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(10)
+        stop(proc, signal.SIGTERM, 20.0)
+
+
+def stop(proc: subprocess.Popen[Any], sig: int, grace_s: float) -> None:
+    """Ask a child to end (it lands and closes its logs), then kill it after grace_s."""
+    if proc.poll() is None:
+        proc.send_signal(sig)
+        try:
+            proc.wait(grace_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(10)
 
 
 def pointed_at(config: Path, base: int, out: Path, **edits: Any) -> Path:

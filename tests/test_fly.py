@@ -17,15 +17,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from tests.flyhelp import ROOT, TlogTail, fly, formation_config, pulse_peaks, tick_records
-
-
-def _read_tlog(path: Path) -> list:
-    log = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
-    out = []
-    while (m := log.recv_match()) is not None:
-        out.append(m)
-    return out
+from tests.flyhelp import ROOT, TlogTail, fly, formation_config, pulse_peaks, read_tlog, tick_records
 
 
 def _assert_paper_figures(doc: dict, peak_limit: float = 0.2, settle_limit: float = 3.0) -> None:
@@ -68,7 +60,7 @@ def test_end_to_end_as_a_user_runs_it(tmp_path: Path) -> None:
     assert set(doc["vehicles"]) == {"leader", *(f"follower{i}" for i in range(1, 7))}
     for name, (peak, settle) in pulse_peaks(doc, 10.0).items():
         assert peak <= 0.2 and settle is not None and settle <= 3.0, (name, peak, settle)
-    msgs = _read_tlog(out / "flight.tlog")
+    msgs = read_tlog(out / "flight.tlog")
     kinds = {m.get_type() for m in msgs}
     assert {
         "HEARTBEAT",
@@ -99,7 +91,7 @@ def test_formation_meets_the_issue_figures(tmp_path: Path, personality: str) -> 
     assert code == 0
     _assert_paper_figures(doc)
     if personality == "ardupilot":
-        msgs = _read_tlog(tmp_path / "run" / "flight.tlog")
+        msgs = read_tlog(tmp_path / "run" / "flight.tlog")
         last = {
             m.get_srcSystem(): m
             for m in msgs
@@ -136,7 +128,7 @@ def test_a_follower_link_cut_for_5_s(tmp_path: Path) -> None:
     assert len(what) == 2 and 59.0 < what[1]["t_s"] < 61.0
     others = {k: v for k, v in pulse_peaks(doc, 60.0).items() if k != "follower2"}
     assert len(others) == 5 and all(p <= 0.2 for p, _ in others.values()), others
-    msgs = _read_tlog(tmp_path / "run" / "flight.tlog")
+    msgs = read_tlog(tmp_path / "run" / "flight.tlog")
     # its own failsafe took it during the cut (the STATUSTEXT saying so was lost with the link):
     # the heartbeats after it show AUTO.LOITER, and no setpoint went to it after its loss
     modes = [m.custom_mode for m in msgs if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 3]
@@ -153,7 +145,7 @@ def test_a_lost_leader_makes_the_followers_hold_then_land(tmp_path: Path) -> Non
     events = [(e["vehicle"], e["what"]) for e in doc["events"]]
     assert events[0][0] == "leader" and events[0][1].startswith("lost")
     assert any(v == "leader" and "followers hold" in w for v, w in events)
-    msgs = _read_tlog(tmp_path / "run" / "flight.tlog")
+    msgs = read_tlog(tmp_path / "run" / "flight.tlog")
     followers = set(range(2, 8))
     modes = [(m.get_srcSystem(), m.text) for m in msgs if m.get_type() == "STATUSTEXT"]
     assert {s for s, t in modes if t == "Mode AUTO.LOITER"} >= followers
@@ -183,7 +175,7 @@ def test_preflight_refuses_a_formation_outside_its_geofence(tmp_path: Path) -> N
     cfg = formation_config(tmp_path, limits={"geofence_enu_m": {"min": [-30, -30, -1], "max": [30, 30, 5]}})
     code, doc = fly(cfg, tmp_path / "run", duration=100)
     assert code == 1 and doc == {}  # nothing armed, nothing flown
-    msgs = _read_tlog(tmp_path / "run" / "flight.tlog")
+    msgs = read_tlog(tmp_path / "run" / "flight.tlog")
     assert not [m for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 400]
 
 
@@ -223,7 +215,7 @@ def test_kill_9_leaves_a_readable_log_and_no_simulator(tmp_path: Path) -> None:
     proc = _fly_in_background(out, 4.0, "--quiet")
     proc.send_signal(signal.SIGKILL)
     proc.communicate(timeout=10)
-    msgs = _read_tlog(out / "flight.tlog")
+    msgs = read_tlog(out / "flight.tlog")
     assert len(msgs) > 3000 and any(m.get_type() == "SET_ATTITUDE_TARGET" for m in msgs)
     sim_log = out / "sitl-mock.log"
     deadline = time.monotonic() + 10
@@ -248,7 +240,7 @@ def test_ctrl_c_lands_and_writes_the_metrics(tmp_path: Path) -> None:
     doc = json.loads((out / "metrics.json").read_text())
     assert doc["interrupted"] and not doc["completed"]
     # nothing of the landing is missing from the log: every vehicle told to land, and disarmed
-    msgs = _read_tlog(out / "flight.tlog")
+    msgs = read_tlog(out / "flight.tlog")
     assert {m.target_system for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 21} == set(
         range(1, 8)
     )
@@ -285,7 +277,7 @@ def test_a_vehicle_taken_over_is_released_not_fought(tmp_path: Path) -> None:
     assert took_over and code == 1
     ev = [e for e in doc["events"] if e["vehicle"] == "follower1"]
     assert ev and ev[0]["what"] == "left offboard (now AUTO.LOITER): released, not fought"
-    msgs = _read_tlog(out / "flight.tlog")
+    msgs = read_tlog(out / "flight.tlog")
     ticks = [m.data[0] for m in tick_records(msgs, 1)]
     assert 5.0 <= ev[0]["t_s"] < 12.0, ev
     assert ticks and max(ticks) <= ev[0]["t_s"] + 1e-6
@@ -309,7 +301,7 @@ def test_geofence_in_flight_holds_the_vehicle_that_leaves_it(tmp_path: Path) -> 
     assert fenced and fenced <= {"follower1", "follower2"}
     t_fenced = min(e["t_s"] for e in doc["events"] if "outside the geofence" in e["what"])
     assert 9.5 < t_fenced < 11.0
-    msgs = _read_tlog(tmp_path / "run" / "flight.tlog")
+    msgs = read_tlog(tmp_path / "run" / "flight.tlog")
     for name in fenced:
         sysid = 1 + int(name[-1])
         texts = [m.text for m in msgs if m.get_type() == "STATUSTEXT" and m.get_srcSystem() == sysid]
@@ -336,7 +328,7 @@ def test_a_short_dropout_resumes_with_integrators_reset(tmp_path: Path) -> None:
     assert code == 1 and doc["completed"]  # the loss is reported
     what = [e["what"] for e in doc["events"] if e["vehicle"] == "follower2"]
     assert what[0].startswith("lost") and "still in OFFBOARD: resumed (integrators reset)" in what[1], what
-    msgs = _read_tlog(tmp_path / "run" / "flight.tlog")
+    msgs = read_tlog(tmp_path / "run" / "flight.tlog")
     sig = [(m.data[0], m.data[7:10]) for m in tick_records(msgs, 2)]
     after = [(t, p_hat) for t, p_hat in sig if t > 20.7]
     assert after and max(t for t, _ in sig) > 29.0  # it flew on to the end

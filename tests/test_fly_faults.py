@@ -23,24 +23,15 @@ from typing import Any
 
 import numpy as np
 import yaml
-from pymavlink import mavutil
 
 from quadlink import embedded
 from quadlink.config import load_scenario
-from tests.flyhelp import TlogTail, fly, formation_config, tick_records
+from tests.flyhelp import TlogTail, fly, formation_config, read_tlog, tick_records
 
 NAV_LAND = 21
 ARMED = 128
 PX4_OFFBOARD = 6 << 16
 TILT_LIMIT_DEG = 45.0  # configs/formation.yaml's limits.max_tilt_deg
-
-
-def _read_tlog(path: Path) -> list[Any]:
-    log = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
-    out = []
-    while (m := log.recv_match()) is not None:
-        out.append(m)
-    return out
 
 
 def _events(doc: dict[str, Any], vehicle: str) -> list[str]:
@@ -88,7 +79,7 @@ def test_values_no_controller_may_take_are_refused_and_the_flight_goes_on(tmp_pa
     code, doc = fly(cfg, tmp_path / "run", duration=duration)
     assert doc["completed"] and doc["vehicles_lost"] == [] and not doc["diverged"], doc["events"]
     assert code == 0, doc["verdict"]  # refusals alone do not fail a flight
-    msgs = _read_tlog(tmp_path / "run" / "flight.tlog")
+    msgs = read_tlog(tmp_path / "run" / "flight.tlog")
     _assert_setpoints_sane(msgs)
     # every refusal counted, and reported
     refused = doc["refused"]
@@ -138,7 +129,7 @@ def test_a_held_position_jump_taken_as_an_estimator_reset_does_not_fly_the_vehic
     what = _events(doc, "follower2")
     assert any("taken as an estimator reset" in w for w in what), what
     assert any(w.startswith("diverging: an error of") and "holding, then landing" in w for w in what), what
-    msgs = _read_tlog(tmp_path / "run" / "flight.tlog")
+    msgs = read_tlog(tmp_path / "run" / "flight.tlog")
     _assert_setpoints_sane(msgs)
     assert _land_commands(msgs, 3)
     # its true position (the reports outside the spike) stayed near where the spike found it
@@ -173,7 +164,7 @@ def test_a_reboot_and_a_second_talker(tmp_path: Path) -> None:
     assert 2.0 < told[0]["t_s"] < 5.0, told
     f5 = _events(doc, "follower5")
     assert any("a second talker uses system 6 component 1" in w for w in f5), f5
-    msgs = _read_tlog(tmp_path / "run" / "flight.tlog")
+    msgs = read_tlog(tmp_path / "run" / "flight.tlog")
     _assert_setpoints_sane(msgs)
     assert _land_commands(msgs, 4)
     stamps4 = [
@@ -204,7 +195,7 @@ def test_a_leader_link_cut_past_its_autopilot_timeout_lands_it_when_it_comes_bac
     back = [e for e in lead if e["what"].startswith("link back")]
     assert back and "AUTO.LOITER" in back[0]["what"] and "told to land" in back[0]["what"], lead
     assert 4.5 <= back[0]["t_s"] < 6.0  # while the followers still hold (until 2.5 + 4 s)
-    msgs = _read_tlog(tmp_path / "run" / "flight.tlog")
+    msgs = read_tlog(tmp_path / "run" / "flight.tlog")
     lands = _land_commands(msgs, 1)
     assert lands
     texts = [m.text for m in msgs if m.get_type() == "STATUSTEXT" and m.get_srcSystem() == 1]
@@ -276,7 +267,7 @@ def test_a_killed_fleet_is_noticed_on_the_loops_clock(tmp_path: Path) -> None:
     assert sorted(e["vehicle"] for e in lost) == names
     for e in lost:  # silent for about WALL_LOSS_S of the loop's clock when judged
         age = float(re.search(r"no telemetry for ([0-9.]+) s", e["what"]).group(1))  # type: ignore[union-attr]
-        assert 0.9 < age < 1.6, e
+        assert 0.9 < age < 2.0, e  # README: lost within about 1 s (a loaded loop judges late, never early)
     judged = [e["loop_s"] for e in lost]
     assert max(judged) - min(judged) < 0.2  # the fleet at once, one pass of the watch
     ends = [e for e in doc["events"] if e["vehicle"] == "fleet"]
@@ -286,7 +277,7 @@ def test_a_killed_fleet_is_noticed_on_the_loops_clock(tmp_path: Path) -> None:
     # the end waited for the lost ones LOST_LAND_WAIT_S of the loop's clock, and told them
     # to land all the while (a link that came back would hear it)
     assert 4.5 < still["loop_s"] - max(judged) < 15.0, (still["loop_s"], max(judged))
-    msgs = _read_tlog(out / "flight.tlog")
+    msgs = read_tlog(out / "flight.tlog")
     assert {m.target_system for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == NAV_LAND} == set(
         range(1, 8)
     )

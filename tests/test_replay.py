@@ -78,9 +78,10 @@ def test_replayed_metrics_equal_the_live_ones(flown: dict[str, Any], tmp_path: P
     assert 42.0 < link["telemetry"]["rate_hz"] < 48.0
     assert 33.0 < link["setpoints"]["rate_hz"] <= link["telemetry"]["rate_hz"] + 0.5
     # on the vehicle's clock: in OFFBOARD through the mission (and before it, while a lost
-    # COMMAND_ACK of another vehicle was retried), then landing
+    # COMMAND_ACK of another vehicle was retried), then landing; a mode is seen in a 1 Hz
+    # HEARTBEAT, up to 2 s late if one is lost (CI saw 13.0 s for a 14 s mission)
     modes = doc["modes_s"]["leader"]
-    assert modes["OFFBOARD"] >= DURATION_S - 0.5 and modes["AUTO.LAND"] > 0.5, modes
+    assert modes["OFFBOARD"] >= DURATION_S - 2.0 and modes["AUTO.LAND"] > 0.5, modes
     for name in ("index.html", "trajectory_3d.png", "errors.png", "attitude.png", "modes.png"):
         assert (tmp_path / "r" / name).stat().st_size > 1000, name
     html = (tmp_path / "r" / "index.html").read_text()
@@ -372,7 +373,31 @@ def test_someone_elses_log_of_the_flight_with_its_config(flown: dict[str, Any], 
     code, doc = _replay(str(path), "--config", str(flown["config"]), "--out", str(tmp_path / "r"))
     assert code == 0
     assert "stamped earlier" in " ".join(doc["log_problems"])
-    live = flown["metrics"]["vehicles"]
+    _near_the_live_ones(doc, flown["metrics"]["vehicles"])
+
+
+def test_someone_elses_log_with_the_leader_silent_before_the_mission(
+    flown: dict[str, Any], tmp_path: Path
+) -> None:
+    """A ground station's log in which the leader's reports were lost for most of the wait
+    before the mission (CI's loaded run lost seconds of telemetry there): the followers' clocks
+    are related to the leader's by reports logged together, not across the gap."""
+    recs = _records(flown["tlog"])
+    start = next(k for k, r in enumerate(recs) if r[8] == 0xFD and b"ql_ctl" in r)
+    lo, hi = start // 10, start * 9 // 10
+    leader = [k for k in range(lo, hi) if recs[k][8] == 0xFD and recs[k][13] == 1]
+    dropped = set(leader)
+    silent = _strip_ours([r for k, r in enumerate(recs) if k not in dropped])
+    path = tmp_path / "gap.tlog"
+    path.write_bytes(b"".join(silent))
+    code, doc = _replay(str(path), "--config", str(flown["config"]), "--out", str(tmp_path / "r"))
+    assert code == 0
+    gap = doc["link"]["leader"]["gaps"]
+    assert max(g["length_s"] for g in gap) > 5.0, gap  # the cut is there
+    _near_the_live_ones(doc, flown["metrics"]["vehicles"])
+
+
+def _near_the_live_ones(doc: dict[str, Any], live: dict[str, Any]) -> None:
     assert doc["vehicles"]["leader"]["steady_mean_norm_m"] < 0.01
     for i in range(1, 7):
         got, want = doc["vehicles"][f"follower{i}"], live[f"follower{i}"]

@@ -428,18 +428,40 @@ def _stamped(members: list[Member]) -> bool:
     )
 
 
+PAIR_WINDOW_S = 0.05  # log time between two vehicles' reports that relate their clocks ...
+PAIR_WINDOW_PERIODS = 1.5  # ... or this many of the leader's report intervals, if longer
+
+
+def _last_logged_before(lead: Kinematic, kin: Kinematic) -> NDArray[np.intp]:
+    """For each of kin's reports, the index of lead's logged last before it (-1: none). By log
+    time; by place in the file where the leader's log time steps back (a clock set back must
+    not pair reports across the step), if both come from one file's record order."""
+    monotonic = bool(np.all(np.diff(lead.t_s) >= 0.0))
+    if monotonic or lead.seq.size != lead.t_s.size or kin.seq.size != kin.t_s.size:
+        return np.searchsorted(lead.t_s, kin.t_s, side="right") - 1
+    return np.searchsorted(lead.seq, kin.seq, side="right") - 1
+
+
 def _fleet_clock(f: Flight, t0_log_s: float) -> None:
-    """The mission clock on the vehicles' own stamps, as ``quadlink fly`` keeps it: each
-    vehicle's clock against the leader's from reports logged together (the median of their
-    differences before the mission, or over the whole log), and mission time 0 the leader's
-    stamp when it first followed setpoints."""
+    """The mission clock on the vehicles' own stamps: each vehicle's clock against the
+    leader's from reports logged together (the median of their differences from the leader's
+    first OFFBOARD on, or over the whole log), and mission time 0 the leader's stamp when it
+    first followed setpoints. A pair is the leader's report logged last before the other's
+    (in the file's order where the log clock steps back: _last_logged_before), if logged close
+    to it (PAIR_WINDOW_S): across a link gap the leader's last report is old. Before the
+    switch, a fleet that runs faster than real time until it is answered (sitl_mock in
+    lockstep) queues seconds of its time in a loaded reader: such pairs differ by seconds."""
     lead = f.members[0].log.kinematic
+    steps = np.diff(lead.t_s)
+    steps = steps[steps > 0.0]
+    window = max(PAIR_WINDOW_S, PAIR_WINDOW_PERIODS * float(np.median(steps)) if steps.size else 0.0)
     for m in f.members[1:]:
         kin = m.log.kinematic
-        j = np.searchsorted(lead.t_s, kin.t_s, side="right") - 1
+        j = _last_logged_before(lead, kin)
         ok = j >= 0
-        before = ok & (kin.t_s < t0_log_s)
-        use = before if np.count_nonzero(before) >= 8 else ok
+        ok[ok] = np.abs(kin.t_s[ok] - lead.t_s[j[ok]]) <= window
+        following = ok & (kin.t_s >= t0_log_s)
+        use = following if np.count_nonzero(following) >= 8 else ok
         if np.any(use):
             m.clock_offset_ms = float(np.median(kin.stamp_ms[use] - lead.stamp_ms[j[use]]))
     f.t0_ms = float(np.interp(t0_log_s, lead.t_s, lead.stamp_ms))

@@ -105,9 +105,13 @@ class FaultSpecError(ValueError):
 
 
 def _window(key: str, value: str) -> Window:
-    a, b = (float(x) for x in value.split("-", 1))
-    if not b > a:
-        raise FaultSpecError(f"{key}={value}: expected start-end with end > start")
+    # the '-' between the two times, not one of an exponent (cut=1e-3-5)
+    dashes = [i for i, c in enumerate(value) if c == "-" and i > 0 and value[i - 1] not in "eE"]
+    if len(dashes) != 1:
+        raise FaultSpecError(f"{key}={value}: expected start-end in seconds, e.g. {key}=5-7.5")
+    a, b = float(value[: dashes[0]]), float(value[dashes[0] + 1 :])
+    if not (math.isfinite(a) and a >= 0.0 and b > a):
+        raise FaultSpecError(f"{key}={value}: expected start-end with 0 <= start < end")
     return a, b
 
 
@@ -119,6 +123,9 @@ def _time(key: str, value: str) -> float:
 
 
 def _apply(f: Faults, key: str, value: str) -> Faults:
+    if key not in (*LINK_KEYS, "rekey", *VEHICLE_KEYS):
+        known = ", ".join((*LINK_KEYS, "rekey", *VEHICLE_KEYS))
+        raise FaultSpecError(f"unknown fault {key!r} (known: {known})")
     try:
         if key == "rekey":
             t = float(value)
@@ -160,7 +167,9 @@ def parse_spec(spec: str, n_vehicles: int) -> list[tuple[Faults, Faults]]:
     for group in filter(None, (g.strip() for g in spec.split(";"))):
         targets: list[int] = list(range(n_vehicles))
         if group.startswith("@"):
-            head, _, group = group[1:].partition(":")
+            head, colon, group = group[1:].partition(":")
+            if not colon or not group.strip():
+                raise FaultSpecError(f"@{head}: expected @vehicles:faults, e.g. @0,2:loss=0.2")
             try:
                 targets = [int(x) for x in head.split(",")]
             except ValueError:

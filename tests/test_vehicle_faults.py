@@ -124,8 +124,12 @@ def test_the_spec_parser_names_the_key_and_what_was_expected() -> None:
         "down.nan=3": (
             "down.nan: what the vehicle says is faked on the vehicle -> client direction only (up.)"
         ),
-        "spike=6-5": "spike=6-5: expected start-end with end > start",
-        "cut=6-5": "cut=6-5: expected start-end with end > start",
+        "spike=6-5": "spike=6-5: expected start-end with 0 <= start < end",
+        "cut=6-5": "cut=6-5: expected start-end with 0 <= start < end",
+        "cut=5": "cut=5: expected start-end in seconds, e.g. cut=5-7.5",
+        "cut=-1-5": "cut=-1-5: expected start-end with 0 <= start < end",
+        "@1": "@1: expected @vehicles:faults, e.g. @0,2:loss=0.2",
+        "@0:": "@0: expected @vehicles:faults, e.g. @0,2:loss=0.2",
         "reboot=-1": "reboot=-1: expected a time in seconds >= 0",
         "nan=soon": "nan=soon: expected a number (could not convert string to float: 'soon')",
         "drift=1e6": "drift=1e6: expected parts per million within +-10000",
@@ -136,10 +140,13 @@ def test_the_spec_parser_names_the_key_and_what_was_expected() -> None:
         with pytest.raises(FaultSpecError) as err:
             parse_spec(spec, 1)
         assert str(err.value) == message
-    with pytest.raises(
-        FaultSpecError, match=r"unknown fault 'nope' \(known: loss, .*, spoof_heartbeat, drift\)"
-    ):
-        parse_spec("nope=1", 1)
+    for spec in ("nope=1", "nope=soon"):  # the key is named before its value is read
+        with pytest.raises(
+            FaultSpecError, match=r"unknown fault 'nope' \(known: loss, .*, spoof_heartbeat, drift\)"
+        ):
+            parse_spec(spec, 1)
+    # an exponent's '-' is not the window's
+    assert parse_spec("cut=1e-3-5", 1)[0][0].cuts == ((1e-3, 5.0),)
 
 
 def test_a_telemetry_gap_is_integrated_as_one_capped_step() -> None:

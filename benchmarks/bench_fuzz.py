@@ -21,9 +21,9 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT))
 
-from fuzzframes import fuzz_flight  # noqa: E402
+from tests.fuzzframes import fuzz_flight  # noqa: E402
 
 
 def main() -> None:

@@ -41,7 +41,10 @@ from quadlink.flight.steptest import (
 from tests.flyhelp import read_tlog
 
 ROOT = Path(__file__).resolve().parents[1]
-SPEEDUP = 4.0
+# Free-running: a stall of a loaded machine becomes vehicle time in the measured dead time
+# (4x read PX4's 83 ms as 123 ms once). ArduPilot at 4x: its estimate takes 38 s of vehicle
+# time, past what characterize waits for it at 2x.
+SPEEDUP = {"px4": 2.0, "ardupilot": 4.0}
 HANG_S = 180.0  # only against a hung process
 
 
@@ -97,7 +100,7 @@ class Sim:
 
 def _start_sim(personality: str, attitude: str = "companion") -> Sim:
     cmd = [sys.executable, "-m", "sitl_mock", "--personality", personality, "--base-port", "auto"]
-    cmd += ["--speedup", str(SPEEDUP), *_attitude_args(attitude)]
+    cmd += ["--speedup", str(SPEEDUP[personality]), *_attitude_args(attitude)]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     base = None

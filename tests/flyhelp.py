@@ -124,3 +124,12 @@ def read_tlog(path: Path) -> list[Any]:
     while (m := log.recv_match()) is not None:
         out.append(m)
     return out
+
+
+def child_pid(pid: int) -> int | None:
+    """The first child process of pid (``quadlink fly``'s embedded sitl_mock), from /proc."""
+    try:
+        kids = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    except OSError:
+        return None
+    return int(kids[0]) if kids else None

@@ -39,6 +39,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from pymavlink.generator.mavcrc import x25crc
 
+from tests.flyhelp import child_pid
 from tests.sitlfleet import stop
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -501,14 +502,6 @@ def _rss_mb(pid: int | None) -> float:
     return int(m.group(1)) / 1024.0 if m else math.nan
 
 
-def _child_pid(pid: int) -> int | None:
-    try:
-        kids = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
-    except OSError:
-        return None
-    return int(kids[0]) if kids else None
-
-
 def _stamps(data: bytes) -> tuple[int | None, int | None]:
     """(newest time_boot_ms in the datagram's LOCAL_POSITION_NED / SET_ATTITUDE_TARGET,
     scenario t0 from a STATUSTEXT), read from the bytes without a parser."""
@@ -632,7 +625,7 @@ def fuzz_flight(
             now = time.monotonic()
             if now >= next_rss:
                 next_rss = now + 0.2
-                child = _child_pid(proc.pid)
+                child = child_pid(proc.pid)
                 for name, pid in (("quadlink", proc.pid), ("sitl_mock", child)):
                     rss = _rss_mb(pid)
                     if math.isfinite(rss):

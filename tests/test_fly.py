@@ -6,18 +6,30 @@ The full-length flights are the issue's acceptance figures; each takes 20-30 s o
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import queue
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import pytest
 from pymavlink import mavutil
 
-from tests.flyhelp import ROOT, TlogTail, fly, formation_config, pulse_peaks, read_tlog, tick_records
+from tests.flyhelp import (
+    ROOT,
+    TlogTail,
+    child_pid,
+    fly,
+    formation_config,
+    pulse_peaks,
+    read_tlog,
+    tick_records,
+)
 
 
 def _assert_paper_figures(doc: dict, peak_limit: float = 0.2, settle_limit: float = 3.0) -> None:
@@ -264,6 +276,49 @@ def test_ctrl_c_lands_and_writes_the_metrics(tmp_path: Path) -> None:
     )
     last_hb = {m.get_srcSystem(): m for m in msgs if m.get_type() == "HEARTBEAT" and m.get_srcSystem() < 255}
     assert len(last_hb) == 7 and all(not hb.base_mode & 128 for hb in last_hb.values())
+
+
+def test_a_second_ctrl_c_while_landing_leaves_at_once_naming_who_still_flies(tmp_path: Path) -> None:
+    """The simulator frozen (SIGSTOP: nobody can land or answer), then Ctrl-C: every vehicle
+    is told to land and waited for; a second Ctrl-C leaves the wait at once, exit 130, with
+    one warning naming every vehicle still flying, and no traceback."""
+    out = tmp_path / "run"
+    proc = _fly_in_background(out, 3.0)
+    sim = child_pid(proc.pid)
+    assert sim is not None and b"sitl_mock" in Path(f"/proc/{sim}/cmdline").read_bytes()
+    lines: queue.Queue[str] = queue.Queue()
+    reader = threading.Thread(target=lambda: [lines.put(x) for x in proc.stderr], daemon=True)  # type: ignore[union-attr]
+    try:
+        os.kill(sim, signal.SIGSTOP)
+        proc.send_signal(signal.SIGINT)
+        reader.start()
+        said = []
+        while not any("waiting for them to disarm" in x for x in said):
+            said.append(lines.get(timeout=120))  # a hang guard: the line comes at once
+        proc.send_signal(signal.SIGINT)
+        os.kill(sim, signal.SIGCONT)  # so that fly's stop of its fleet is answered
+        proc.wait(timeout=120)  # a hang guard: it leaves at once
+        reader.join(timeout=30)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(sim, signal.SIGCONT)
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    stderr = "".join(said) + "".join(list(lines.queue))
+    assert proc.returncode == 130, stderr[-1500:]
+    assert "Traceback" not in stderr
+    warning = [x for x in stderr.splitlines() if "interrupted again: still flying:" in x]
+    assert len(warning) == 1, stderr[-1500:]
+    names = ["leader", *(f"follower{i}" for i in range(1, 7))]
+    assert all(n in warning[0] for n in names), warning
+    msgs = read_tlog(out / "flight.tlog")
+    told = {m.target_system for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 21}
+    assert told == set(range(1, 8))  # the first Ctrl-C told everyone
+    last_hb = {m.get_srcSystem(): m for m in msgs if m.get_type() == "HEARTBEAT" and m.get_srcSystem() < 255}
+    assert all(hb.base_mode & 128 for hb in last_hb.values())  # as named: last seen armed
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["interrupted"] and any("interrupted while landing" in e["what"] for e in doc["events"])
 
 
 def test_a_vehicle_taken_over_is_released_not_fought(tmp_path: Path) -> None:

@@ -179,8 +179,11 @@ def _run_fly(args: argparse.Namespace) -> int:
 
     def on_signal(signum: int, _frame: object) -> None:
         signals_seen.append(signum)
-        if flight is not None and len(signals_seen) == 1:
-            flight.stop_requested = True  # land every vehicle, then stop
+        # The first: land every vehicle, then stop. The second: stop waiting for the landing,
+        # at the wait's next pass, so that the land commands have all gone out (raised here, it
+        # could cut them off). A third leaves at once.
+        if flight is not None and len(signals_seen) <= 2:
+            flight.stop_requested = True
         else:
             raise KeyboardInterrupt
 

@@ -98,8 +98,11 @@ def test_end_to_end_as_a_user_runs_it(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("personality", ["px4", "ardupilot"])
 def test_formation_meets_the_issue_figures(tmp_path: Path, personality: str) -> None:
+    """The shipped flight through its three events (the 10 s gust, the leader's 50 s step,
+    the 60 s gust) and their settling; the last 34 s of the 100 s mission are the same
+    steady state again."""
     cfg = formation_config(tmp_path, sim={"personality": personality})
-    code, doc = fly(cfg, tmp_path / "run")
+    code, doc = fly(cfg, tmp_path / "run", duration=66)
     assert code == 0
     _assert_paper_figures(doc)
     if personality == "ardupilot":

@@ -1033,7 +1033,6 @@ class Flight(FlightIO):
         targets = landing_targets(self._landing_view())
         if not targets:
             return
-        self.log(f"quadlink fly: landing {len(targets)} vehicle(s), waiting for them to disarm")
         started = time.monotonic()
         sent: dict[str, float] = {}
 
@@ -1048,8 +1047,11 @@ class Flight(FlightIO):
                     self._land(v)
             return landing_done(self._landing_view(), now - started, LOST_LAND_WAIT_S)
 
+        finished = done()  # every target told once before anything can interrupt the wait
+        self.log(f"quadlink fly: landing {len(targets)} vehicle(s), waiting for them to disarm")
         with contextlib.suppress(FlightError):  # the wait's end is reported just below
-            self.wait_for("landing", done, self.s.flight.disarm_timeout_s, poll_s=0.01)
+            if not finished:
+                self.wait_for("landing", done, self.s.flight.disarm_timeout_s, poll_s=0.01)
         for v in self.vehicles:
             if v.session.confirmed_disarmed and v.armed_by_us:
                 v.state = LANDED

@@ -115,20 +115,6 @@ def test_formation_meets_the_issue_figures(tmp_path: Path, personality: str) -> 
         assert set(last) == set(range(1, 8)) and all(int(m.param_value) & 8 for m in last.values())
 
 
-def test_lossy_delayed_links(tmp_path: Path) -> None:
-    """10 % loss and 20 +- 10 ms one way on every link, both directions, lockstep, with the
-    gain profile for real links (the paper's ISMC gains peak at 0.26-0.56 m here). The mission
-    is cut after the 60 s pulse has settled: the rest of it is the same steady state."""
-    cfg = formation_config(tmp_path, gains="real-link", sim={"faults": "loss=0.1,delay=0.02,jitter=0.01"})
-    code, doc = fly(cfg, tmp_path / "run", duration=66)
-    assert doc["completed"] and not doc["diverged"] and doc["vehicles_lost"] == []
-    assert code == 0
-    assert max(doc["vehicles"]["leader"]["steady_mean_abs_m"]) <= 0.01
-    for name, (peak, _settle) in {**pulse_peaks(doc, 10.0), **pulse_peaks(doc, 60.0)}.items():
-        assert peak <= 0.5, (name, peak)
-    assert all(d is not None and 25.0 < d < 90.0 for d in doc["loop_delay_ms"].values()), doc["loop_delay_ms"]
-
-
 def test_a_bad_link_20_percent_loss_50_25_ms_both_ways(tmp_path: Path) -> None:
     """Every link losing 20 % and delayed 50 +- 25 ms each way (a 100-110 ms loop), with the
     profile for real links: the mission completes, nobody is lost, no watch trips (separation,

@@ -37,6 +37,20 @@ def flown(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     return {"config": cfg, "tlog": tmp / "run" / "flight.tlog", "metrics": doc, "code": code, "tmp": tmp}
 
 
+def test_the_lossy_flight_holds_the_formation(flown: dict[str, Any]) -> None:
+    """10 % loss and 20 +- 10 ms one way on every link, both directions, lockstep, with the
+    gain profile for real links (the paper's ISMC gains peak at 0.26-0.56 m here): the flight
+    whose log the tests below read is itself OK."""
+    doc = flown["metrics"]
+    assert doc["completed"] and not doc["diverged"] and doc["vehicles_lost"] == []
+    assert flown["code"] == 0 and doc["verdict"] is None
+    assert max(doc["vehicles"]["leader"]["steady_mean_abs_m"]) <= 0.01
+    # the 10 s gust, timed on the fleet's scenario clock (9.98 s of mission time in one CI run)
+    peaks = {n: v["events"][0]["peak_norm_m"] for n, v in doc["vehicles"].items() if v["role"] == "follower"}
+    assert len(peaks) == 6 and all(p <= 0.5 for p in peaks.values()), peaks
+    assert all(d is not None and 25.0 < d < 90.0 for d in doc["loop_delay_ms"].values()), doc["loop_delay_ms"]
+
+
 def _replay(*argv: str) -> tuple[int, dict[str, Any]]:
     out = Path(argv[argv.index("--out") + 1])
     code = cli.main(["replay", *argv])

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
@@ -12,6 +11,7 @@ from typing import Any
 
 from . import __version__
 from .errors import FlightError, QuadlinkError, one_line
+from .jsonfile import write_json
 
 EXIT_OK = 0
 EXIT_FAILED = 1  # the run itself failed (diverged, limits not met)
@@ -21,12 +21,6 @@ EXIT_INTERRUPTED = 130  # Ctrl-C, as a shell reports SIGINT
 
 def _default_out(kind: str) -> Path:
     return Path("runs") / f"{kind}-{time.strftime('%Y%m%d-%H%M%S')}"
-
-
-def _write_json(path: Path, doc: dict[str, Any]) -> None:
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
-    tmp.replace(path)
 
 
 def _run_sim(args: argparse.Namespace) -> int:
@@ -85,7 +79,7 @@ def _run_sim(args: argparse.Namespace) -> int:
             print(file=sys.stderr)
         doc = metrics_document(result)
         name = "metrics.json" if k == 0 else f"metrics_{ctl}.json"
-        _write_json(out / name, doc)
+        write_json(out / name, doc)
         print(
             f"\n{ctl.upper()}: {result.t[-1] if result.t.size else 0:.1f} s simulated in "
             f"{result.wall_s:.2f} s ({result.compile_s:.1f} s loading compiled kernels)"
@@ -217,7 +211,7 @@ def _run_fly(args: argparse.Namespace) -> int:
             fleet.stop()
         for sig, handler in old.items():
             signal.signal(sig, handler)
-    _write_json(out / "metrics.json", result.metrics)
+    write_json(out / "metrics.json", result.metrics)
     print(format_table(summary_rows(result.metrics)))
     for e in result.events:
         print(f"  event t = {e.t_mission_s:.2f} s  {e.vehicle}: {e.what}")

@@ -84,7 +84,7 @@ GAIN_SETS: dict[str, tuple[RiseGains, float]] = {
     "paper": (PAPER.attitude, PAPER.td_r),
 }
 
-# sitl_mock's default airframe (the paper's vehicle, sitl_mock.dynamics.Airframe). For a
+# sitl_mock's default airframe (the paper's vehicle, quadlink.plant.dynamics.Airframe). For a
 # real vehicle these come from its airframe: inertia from its model or a swing test, the
 # torque scales from what the vehicle's mixer makes of a normalized +-1 command.
 _ARM_M = 0.2

@@ -28,9 +28,10 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from quadlink.control import inline_kernel
+from quadlink.plant.dynamics import GRAVITY, PlantParams
+
 from .ardupilot_attitude import ArduGains, ArduState, angle_boost, ardu_control, ardu_reset, new_ardu_state
-from .dynamics import GRAVITY, PlantParams
-from .inline import inline_kernel
 from .motors import MotorParams, ardupilot_motors, px4_motors, spooled_ratio, throttle_for, thrust_ratio
 from .px4_attitude import Px4Gains, Px4State, new_px4_state, px4_control, px4_reset
 from .quaternion import body_rates, euler_of_body, q_of_euler

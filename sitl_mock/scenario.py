@@ -37,10 +37,9 @@ from typing import Any
 import numpy as np
 
 from quadlink.errors import QuadlinkError
+from quadlink.plant.disturbances import Loads
+from quadlink.plant.dynamics import Airframe
 from quadlink.yamlfile import read_yaml
-
-from .disturbances import Loads
-from .dynamics import Airframe
 
 # Eq. (66): the followers start on the hexagon of radius 6 m around the leader.
 PAPER_SPAWN = np.array(

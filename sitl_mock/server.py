@@ -23,6 +23,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from quadlink.control.gains import PAPER
 from quadlink.errors import QuadlinkError
+from quadlink.plant.disturbances import Loads
+from quadlink.plant.dynamics import GRAVITY, Airframe, plant_params
 
 from . import frames, signing
 from .attitude import PATH_ARDUPILOT, PATH_COMPANION, PATH_PX4, new_path, nominal_thrust_ratio
@@ -36,8 +38,6 @@ from .autopilot import (
     Setpoint,
     setpoint_from_attitude_target,
 )
-from .disturbances import Loads
-from .dynamics import GRAVITY, Airframe, plant_params
 from .faults import CLOCK_JUMP_MS, NONE, REBOOT_S, Faults, FaultyPipe, Tamper
 from .geodesy import wire_position
 from .links import TcpServerLink, UdpLink

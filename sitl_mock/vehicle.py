@@ -27,15 +27,14 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from quadlink.control import kernel
+from quadlink.control import inline_kernel, kernel
 from quadlink.control.attitude import attitude_pd, attitude_rise
 from quadlink.control.differentiator import wrap_pi
 from quadlink.control.inverter import invert, limit_thrust_vector
+from quadlink.plant.disturbances import Loads
+from quadlink.plant.dynamics import GRAVITY, PlantParams, mix, rk4_quad
 
 from .attitude import PATH_COMPANION, AutopilotPath, new_path, path_step
-from .disturbances import Loads
-from .dynamics import GRAVITY, PlantParams, mix, rk4_quad
-from .inline import inline_kernel
 
 Array = NDArray[np.float64]
 

@@ -13,10 +13,10 @@ import pytest
 from quadlink.config import LimitsConfig, load_scenario
 from quadlink.control import AttitudeRise, FollowerIsmc, Ismc, LeaderRise, Limits
 from quadlink.control.follower import formation_error
+from quadlink.plant.disturbances import Loads
+from quadlink.plant.dynamics import GRAVITY, mix, plant_params, rk4_point_mass, rk4_quad
 from quadlink.sim import simulate
 from quadlink.sim.runner import airframe_of
-from sitl_mock.disturbances import Loads
-from sitl_mock.dynamics import GRAVITY, mix, plant_params, rk4_point_mass, rk4_quad
 
 PAPER = Path(__file__).resolve().parents[1] / "configs" / "paper.yaml"
 

@@ -42,8 +42,8 @@ from quadlink.companion import (
 from quadlink.control.gains import PAPER
 from quadlink.errors import QuadlinkError
 from quadlink.mavlink.proxy import attitude_setpoint_of
-from sitl_mock.disturbances import Loads
-from sitl_mock.dynamics import GRAVITY, Airframe, plant_params
+from quadlink.plant.disturbances import Loads
+from quadlink.plant.dynamics import GRAVITY, Airframe, plant_params
 from sitl_mock.harness import free_base_port, running_fleet
 from sitl_mock.server import FleetConfig
 from sitl_mock.vehicle import TORQUE, CompanionGains, PositionGains, advance, new_state

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from quadlink.control.inverter import thrust_vector
-from sitl_mock.disturbances import Loads, loads_at
-from sitl_mock.dynamics import GRAVITY, Airframe, mix, plant_params, rk4_quad, thrust_axis_world
+from quadlink.plant.disturbances import Loads, loads_at
+from quadlink.plant.dynamics import GRAVITY, Airframe, mix, plant_params, rk4_quad, thrust_axis_world
 
 
 def _no_loads(n: int, **kw) -> Loads:

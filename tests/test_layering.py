@@ -52,20 +52,34 @@ def test_sitl_mock_uses_only_quadlink_control() -> None:
             for n in names
             # quadlink.yamlfile: the project's one YAML reader (bounded: sizes, aliases, keys)
             if n.startswith("quadlink")
-            and not n.startswith(("quadlink.control", "quadlink.errors", "quadlink.yamlfile"))
+            and not n.startswith(
+                ("quadlink.control", "quadlink.plant", "quadlink.errors", "quadlink.yamlfile")
+            )
         ]
         assert not bad, f"{mod} imports {bad}"
 
 
-def test_only_composition_roots_import_sitl_mock() -> None:
-    roots = ("quadlink/cli.py", "quadlink/sim/")
+def test_only_the_composition_root_imports_sitl_mock() -> None:
+    """No package cycle: sitl_mock flies quadlink's plant and laws, and quadlink reaches
+    sitl_mock only where the command line joins the two."""
+    roots = ("quadlink/cli.py",)
     for mod, names in _modules("quadlink").items():
         if any(n.startswith("sitl_mock") for n in names):
             assert mod.startswith(roots), f"{mod} imports sitl_mock"
 
 
+def test_the_plant_imports_only_numpy_and_the_control_kernels() -> None:
+    for mod, names in _modules("quadlink/plant").items():
+        bad = [
+            n
+            for n in names
+            if not n.startswith(("numpy", "quadlink.control", "quadlink.plant", "__future__", "typing"))
+        ]
+        assert not bad, f"{mod} imports {bad}"
+
+
 def test_bottom_layer_imports_nothing_above_it() -> None:
-    bottom = ("quadlink/control", "quadlink/formation.py", "quadlink/trajectory.py")
+    bottom = ("quadlink/control", "quadlink/plant", "quadlink/formation.py", "quadlink/trajectory.py")
     upper = ("quadlink.sim", "quadlink.cli", "quadlink.config", "quadlink.plots", "quadlink.metrics")
     for mod, names in _modules("quadlink").items():
         if mod.startswith(bottom):

@@ -3,7 +3,7 @@
 Every law takes time steps from the caller and works on a batch of vehicles (first axis).
 """
 
-from ._kernel import JIT_ENABLED, kernel
+from ._kernel import JIT_ENABLED, inline_kernel, kernel
 from .attitude import AttitudeRise
 from .differentiator import TrackingDifferentiator
 from .follower import FollowerIsmc
@@ -30,6 +30,7 @@ __all__ = [
     "Rise",
     "RiseGains",
     "TrackingDifferentiator",
+    "inline_kernel",
     "invert",
     "kernel",
     "limit_thrust_vector",

@@ -23,15 +23,14 @@ F = TypeVar("F", bound=Callable[..., Any])
 _KERNEL_FILES = (
     "quadlink/control/*.py",
     "quadlink/sim/engine.py",
-    "sitl_mock/dynamics.py",
-    "sitl_mock/disturbances.py",
+    "quadlink/plant/dynamics.py",
+    "quadlink/plant/disturbances.py",
     "sitl_mock/vehicle.py",
     "sitl_mock/attitude.py",
     "sitl_mock/quaternion.py",
     "sitl_mock/px4_attitude.py",
     "sitl_mock/ardupilot_attitude.py",
     "sitl_mock/motors.py",
-    "sitl_mock/inline.py",
 )
 _KEEP_CACHES = 4
 # Modules under those patterns that no kernel compiles or reads a constant of (numba freezes
@@ -88,3 +87,14 @@ def kernel(fn: F) -> F:
     if _njit is None:
         return fn
     return _njit(cache=True, fastmath=False)(fn)  # type: ignore[no-any-return]
+
+
+def inline_kernel(fn: F) -> F:
+    """A kernel compiled into its caller (numba inlines it at IR level), for per-step helpers
+    of a hot loop: called as a kernel of its own once per physics step and vehicle batch with
+    the fleet's tuples of arrays, the call itself (every array handed over, referenced and
+    released) cost as much as the work (sitl_mock's ``advance_path`` ran 40 % slower). Without
+    numba it is the plain function, like ``kernel``."""
+    if _njit is None:
+        return fn
+    return _njit(inline="always", cache=True, fastmath=False)(fn)  # type: ignore[no-any-return]

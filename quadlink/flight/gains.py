@@ -12,10 +12,10 @@ import math
 from dataclasses import dataclass, field
 
 from ..config import Scenario, VehicleConfig
+from ..control.constants import GRAVITY
 from ..control.gain_rule import PHASE_MARGIN_DEG, Derivation, VehicleResponse, assess, derive
 from ..control.gains import GainSet
 
-GRAVITY = 9.81
 DEFAULT_LINK_DELAY_S = 0.02  # assumed when TIMESYNC has not measured the link
 DELAY_QUANTUM_S = 0.01  # measured delays are rounded up to this: the gains do not flicker
 

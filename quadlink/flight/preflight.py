@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import Scenario
+from ..control.constants import GRAVITY
 from ..errors import FlightError
 from ..frames import geodetic_to_enu
 from ..mavlink import mav, signing
@@ -21,7 +22,6 @@ from ..trajectory import Trajectory
 from .io import FlightIO
 from .vehicle import FlightVehicle
 
-GRAVITY = 9.81
 STREAM_CHECK_S = 0.5  # vehicle seconds of telemetry the stream-rate check looks at
 GUID_OPTIONS_THRUST = 8  # ArduPilot: SET_ATTITUDE_TARGET thrust is thrust, not a climb rate
 MAX_JOIN_M = 3.0  # farther from its start place than this, a vehicle does not fly (its join path

@@ -41,7 +41,6 @@ from .status import StatusView
 from .vehicle import FLYING, HOLDING, LANDED, LANDING, LOST, RELEASED, WAITING, Event, FlightVehicle
 from .verdict import failure_line, oscillating_from, watch_for
 
-GRAVITY = 9.81
 STREAM_BEFORE_OFFBOARD_S = 1.2  # PX4: setpoints must stream > 1 s before OFFBOARD is taken
 IDENTIFY_BUDGET_S = 60.0  # wall time the in-flight identification may add to the offboard wait
 OFFBOARD_TRIES = 3  # a switch refused because the stream broke is asked again after a fresh one

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..control.constants import GRAVITY
 from ..control.response import (
     FopdtFit,
     StepMetrics,
@@ -25,7 +26,6 @@ from ..control.response import (
 )
 from ..errors import QuadlinkError
 
-GRAVITY = 9.81
 AXES = ("roll", "pitch")
 MAX_ANGLE_DEG = 20.0
 MAX_STEPS = 10

@@ -4,8 +4,11 @@ call them. PX4's custom_mode is main << 16 | sub << 24; ArduPilot Copter's is a 
 from __future__ import annotations
 
 PX4, ARDUPILOT = "px4", "ardupilot"
+# The numbers quadlink sets and tests (the one table: session and proxy use these)
 PX4_OFFBOARD_MAIN = 6
 PX4_AUTO_MAIN = 4
+PX4_TAKEOFF_SUB, PX4_LOITER_SUB, PX4_LAND_SUB = 2, 3, 6
+AP_GUIDED, AP_LOITER, AP_LAND, AP_GUIDED_NOGPS = 4, 5, 9, 20
 _PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED", 8: "RATTITUDE"}
 _PX4_AUTO = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW_TARGET"}
 # Copter's flight modes (ArduCopter/mode.h): HEARTBEAT.custom_mode, and dataflash MODE.ModeNum.
@@ -60,7 +63,7 @@ def follows_setpoints(autopilot: str | None, base_mode: int, custom_mode: int) -
         return False
     if autopilot == PX4:
         return (custom_mode >> 16) & 0xFF == PX4_OFFBOARD_MAIN
-    return custom_mode in (4, 20)
+    return custom_mode in (AP_GUIDED, AP_GUIDED_NOGPS)
 
 
 def follows_setpoints_name(mode: str) -> bool:

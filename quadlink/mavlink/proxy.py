@@ -33,8 +33,10 @@ from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from .. import frames
+from . import modes
 from .codec import Attitude, attitude_of
 from .connection import Link
+from .modes import AP_LAND, AP_LOITER, PX4_AUTO_MAIN, PX4_LAND_SUB, PX4_LOITER_SUB
 
 Array = NDArray[np.float64]
 
@@ -42,13 +44,7 @@ COMPANION_COMPONENT = mav.MAV_COMP_ID_ONBOARD_COMPUTER
 ATTITUDE_STREAM = mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION  # the message the loop is clocked by
 ACTUATOR_GROUP = 0  # SET_ACTUATOR_CONTROL_TARGET group 0: roll, pitch, yaw torque, thrust
 
-# PX4 custom_mode = main << 16 | sub << 24; ArduPilot Copter's modes are plain numbers.
-PX4_OFFBOARD_MAIN = 6
-PX4_AUTO_MAIN, PX4_LOITER_SUB, PX4_LAND_SUB = 4, 3, 6
-AP_GUIDED, AP_LOITER, AP_LAND, AP_GUIDED_NOGPS = 4, 5, 9, 20
-_PX4_MAIN_NAMES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 6: "OFFBOARD", 7: "STABILIZED"}
-_PX4_AUTO_NAMES = {2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
-_AP_NAMES = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL", 9: "LAND"}
+_CUSTOM_MODE = 1  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: the proxy keeps custom_mode only
 
 _ATTITUDE_IGNORE = mav.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 _THROTTLE_IGNORE = mav.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
@@ -105,18 +101,15 @@ class VehicleStatus:
     @property
     def offboard(self) -> bool:
         """In the mode that follows external setpoints: OFFBOARD (PX4), GUIDED (ArduPilot)."""
-        if self.px4:
-            return (self.custom_mode >> 16) & 0xFF == PX4_OFFBOARD_MAIN
-        return self.custom_mode in (AP_GUIDED, AP_GUIDED_NOGPS)
+        return modes.follows_setpoints(self._autopilot, _CUSTOM_MODE, self.custom_mode)
 
     @property
     def mode_name(self) -> str:
-        if self.px4:
-            main, sub = (self.custom_mode >> 16) & 0xFF, (self.custom_mode >> 24) & 0xFF
-            if main == PX4_AUTO_MAIN:
-                return f"AUTO.{_PX4_AUTO_NAMES.get(sub, sub)}"
-            return _PX4_MAIN_NAMES.get(main, str(main))
-        return _AP_NAMES.get(self.custom_mode, str(self.custom_mode))
+        return modes.mode_name(self._autopilot, _CUSTOM_MODE, self.custom_mode)
+
+    @property
+    def _autopilot(self) -> str:
+        return modes.PX4 if self.px4 else modes.ARDUPILOT
 
 
 def _custom_mode_of(autopilot: int, main: float, sub: float) -> int | None:

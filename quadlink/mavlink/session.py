@@ -23,15 +23,11 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from . import modes, signing
 from .codec import Attitude, Geodetic, Position, attitude_of, global_of, home_of, position_of
 from .connection import Link, command_name, result_name
+from .modes import AP_GUIDED, AP_LOITER, ARDUPILOT, PX4, PX4_AUTO_MAIN, PX4_LOITER_SUB, PX4_OFFBOARD_MAIN
 from .trust import PositionGate, SenderTracks, StampTrack, implausible_attitude
 
-PX4, ARDUPILOT = "px4", "ardupilot"
 AUTOPILOTS = {mav.MAV_AUTOPILOT_PX4: PX4, mav.MAV_AUTOPILOT_ARDUPILOTMEGA: ARDUPILOT}
 
-# PX4 custom_mode = main << 16 | sub << 24; ArduPilot Copter's are plain numbers.
-PX4_OFFBOARD_MAIN = 6
-PX4_AUTO_MAIN, PX4_LAND_SUB, PX4_TAKEOFF_SUB, PX4_LOITER_SUB = 4, 6, 2, 3
-AP_GUIDED, AP_LOITER, AP_LAND, AP_GUIDED_NOGPS = 4, 5, 9, 20
 COMMAND_RETRY_S = 0.5  # as MAVSDK: a command unanswered for 0.5 s is sent again ...
 # ... up to 6 times in all: MAVSDK's 4 fail one command in 800 on a link losing 10 % each way
 COMMAND_TRIES = 6

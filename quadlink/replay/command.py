@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import socket
 import sys
@@ -17,6 +16,7 @@ from ..config import Scenario, load_gains, load_scenario
 from ..errors import QuadlinkError
 from ..flight.record import follower_errors, leader_errors
 from ..flightdata import FlightLog
+from ..jsonfile import write_json
 from ..metrics import format_table, summary_rows
 from . import measure, whatif
 from .load import read_logs
@@ -70,7 +70,7 @@ def run(
     if gains is not None and s is not None:
         doc["what_if"] = _what_if(f, s, gains, what_if_path or "", out, log, quiet)
         extra_tables["what-if"] = whatif.summary_rows(doc["what_if"]["vehicles"])
-    _write_json(out / "metrics.json", doc)
+    write_json(out / "metrics.json", doc)
     table = summary_rows(doc) if _has_errors(doc) else track_rows(f)
     print(format_table(table))
     for name, rows in extra_tables.items():
@@ -102,29 +102,6 @@ def _make_dir(out: Path) -> None:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise QuadlinkError(f"--out {out}: cannot create the folder: {exc.strerror or exc}") from None
-
-
-def _write_json(path: Path, doc: dict[str, Any]) -> None:
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(_finite(doc), indent=2, default=_json_default) + "\n", encoding="utf-8")
-    tmp.replace(path)
-
-
-def _finite(x: Any) -> Any:
-    """NaN and infinities as null: JSON has no such numbers (a log's invalid samples)."""
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_finite(v) for v in x]
-    if isinstance(x, float | np.floating) and not math.isfinite(float(x)):
-        return None
-    return x
-
-
-def _json_default(x: Any) -> Any:
-    if isinstance(x, np.generic):
-        return x.item()
-    raise TypeError(f"not JSON: {type(x).__name__}")
 
 
 def _has_errors(doc: dict[str, Any]) -> bool:

@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from .. import frames
 from ..config import Scenario
+from ..control.constants import GRAVITY
 from ..control.gains import GainSet
 from ..control.leader import Limits
 from ..flight.control import (
@@ -107,7 +108,7 @@ def what_if(
 def _state(m: Member, s: Scenario, gains: GainSet, default_hover: float) -> _State:
     configured = next((c.hover_throttle for c in s.vehicles if c.name == m.name), None)
     hover = m.hover_throttle or configured or default_hover  # logged, configured, or a guess
-    weight = m.weight_n if m.weight_n is not None else s.airframe.mass_kg * 9.81
+    weight = m.weight_n if m.weight_n is not None else s.airframe.mass_kg * GRAVITY
     profile = ThrustProfile(hover, weight)
     limits = Limits(
         s.limits.max_tilt_rad,

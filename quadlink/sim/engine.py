@@ -26,8 +26,9 @@ from quadlink.control.inverter import invert, limit_thrust_vector
 from quadlink.control.ismc import ismc_step
 from quadlink.control.leader import leader_pd_outer, leader_rise_outer
 from quadlink.control.pd import pd_step
-from sitl_mock.disturbances import Loads
-from sitl_mock.dynamics import PlantParams, mix, rk4_point_mass, rk4_quad
+
+from ..plant.disturbances import Loads
+from ..plant.dynamics import PlantParams, mix, rk4_point_mass, rk4_quad
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]

@@ -19,9 +19,9 @@ from quadlink.config import Scenario
 from quadlink.control.attitude import sampled_gain_ratio
 from quadlink.control.gain_rule import derive
 from quadlink.control.gains import GainSet
-from sitl_mock.disturbances import Loads
-from sitl_mock.dynamics import GRAVITY, Airframe, PlantParams, plant_params
 
+from ..plant.disturbances import Loads
+from ..plant.dynamics import GRAVITY, Airframe, PlantParams, plant_params
 from . import engine
 
 Array = NDArray[np.float64]

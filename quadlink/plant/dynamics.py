@@ -20,13 +20,11 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from quadlink.control import kernel
-
+from ..control import kernel
+from ..control.constants import GRAVITY
 from .disturbances import Loads, load_factors
 
 Array = NDArray[np.float64]
-
-GRAVITY = 9.81
 
 
 class Airframe(NamedTuple):

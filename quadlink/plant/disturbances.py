@@ -15,7 +15,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from quadlink.control import kernel
+from ..control import kernel
 
 Array = NDArray[np.float64]
 

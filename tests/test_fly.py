@@ -133,19 +133,19 @@ def test_a_bad_link_20_percent_loss_50_25_ms_both_ways(tmp_path: Path) -> None:
 
 
 def test_a_follower_link_cut_for_5_s(tmp_path: Path) -> None:
-    """follower2 (fleet index 2) loses its link 54-59 s into the mission: it fails safe on its
-    side (PX4's offboard loss: hold where it is), the others keep formation through the 60 s
+    """follower2 (fleet index 2) loses its link 7-12 s into the mission: it fails safe on its
+    side (PX4's offboard loss: hold where it is), the others keep formation through the 10 s
     gust, the run reports it. (The hexagon turns at 0.1 rad/s, so follower1's slot reaches the
     held follower2 about 10 s later: there the separation watch would hold the formation.)"""
-    cfg = formation_config(tmp_path, sim={"faults": "@2:cut=54-59"})
-    code, doc = fly(cfg, tmp_path / "run", duration=63)
+    cfg = formation_config(tmp_path, sim={"faults": "@2:cut=7-12"})
+    code, doc = fly(cfg, tmp_path / "run", duration=15)
     assert code == 1  # a lost vehicle is a flight that did not meet its limits
     assert doc["vehicles_lost"] == ["follower2"] and doc["completed"]
     what = [e for e in doc["events"] if e["vehicle"] == "follower2"]
-    assert what[0]["what"].startswith("lost") and 54.0 < what[0]["t_s"] < 55.0
+    assert what[0]["what"].startswith("lost") and 7.0 < what[0]["t_s"] < 8.0
     assert "released" in what[1]["what"] and "AUTO.LOITER" in what[1]["what"]
-    assert len(what) == 2 and 59.0 < what[1]["t_s"] < 61.0
-    others = {k: v for k, v in pulse_peaks(doc, 60.0).items() if k != "follower2"}
+    assert len(what) == 2 and 12.0 < what[1]["t_s"] < 14.0
+    others = {k: v for k, v in pulse_peaks(doc, 10.0).items() if k != "follower2"}
     assert len(others) == 5 and all(p <= 0.2 for p, _ in others.values()), others
     msgs = read_tlog(tmp_path / "run" / "flight.tlog")
     # its own failsafe took it during the cut (the STATUSTEXT saying so was lost with the link):
@@ -385,15 +385,15 @@ def test_separation_in_flight_holds_the_formation(tmp_path: Path) -> None:
 def test_a_short_dropout_resumes_with_integrators_reset(tmp_path: Path) -> None:
     """follower2's link drops for 0.7 s: long enough to be marked lost (0.5 s), short of PX4's
     COM_OF_LOSS_T (1 s). It is still in OFFBOARD when it comes back: it resumes, from zero."""
-    cfg = formation_config(tmp_path, sim={"faults": "@2:cut=20-20.7"})
-    code, doc = fly(cfg, tmp_path / "run", duration=30)
+    cfg = formation_config(tmp_path, sim={"faults": "@2:cut=14-14.7"})
+    code, doc = fly(cfg, tmp_path / "run", duration=22)
     assert code == 1 and doc["completed"]  # the loss is reported
     what = [e["what"] for e in doc["events"] if e["vehicle"] == "follower2"]
     assert what[0].startswith("lost") and "still in OFFBOARD: resumed (integrators reset)" in what[1], what
     msgs = read_tlog(tmp_path / "run" / "flight.tlog")
     sig = [(m.data[0], m.data[7:10]) for m in tick_records(msgs, 2)]
-    after = [(t, p_hat) for t, p_hat in sig if t > 20.7]
-    assert after and max(t for t, _ in sig) > 29.0  # it flew on to the end
-    before = max(abs(x) for t, p_hat in sig if 15.0 < t < 20.0 for x in p_hat)
+    after = [(t, p_hat) for t, p_hat in sig if t > 14.7]
+    assert after and max(t for t, _ in sig) > 21.0  # it flew on to the end
+    before = max(abs(x) for t, p_hat in sig if 11.0 < t < 14.0 for x in p_hat)
     assert max(abs(x) for x in after[0][1]) < before  # the ISMC adaptive term started again
     assert doc["vehicles"]["follower2"]["steady_mean_norm_m"] < 0.02

@@ -486,10 +486,10 @@ class Fleet:
                 break
             self._poll(min(target - now, 0.005))
             polled = True
-        if not polled and self.cfg.lockstep:
-            # Behind real time there is no time left to wait in, but a lockstep fleet reads its
-            # links nowhere else until it is engaged: without this, nobody is heard (a loaded
-            # machine left every client's first commands unanswered).
+        if not polled:
+            # Behind real time there is no time left to wait in, but the links are read nowhere
+            # else (a lockstep fleet's, until it is engaged): without this, nobody is heard (a
+            # loaded machine left every client's first commands unanswered, lockstep or not).
             self._poll(0.0)
         behind = time.perf_counter() - target
         if behind > 0.1:

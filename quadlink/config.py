@@ -30,6 +30,7 @@ from .control.rise import RiseGains
 from .errors import QuadlinkError
 from .flightconfig import MAX_STREAM_HZ, FlightConfig, key_file_path, read_flight, read_key_file, url_problem
 from .formation import Formation, RotatingPolygon, StaticOffsets, slot_positions
+from .plant.dynamics import Airframe
 from .trajectory import Circle, Figure8, Line, Trajectory, Waypoints
 from .yamlfile import read_yaml
 
@@ -108,18 +109,21 @@ class AttitudeConfig:
         return VehicleResponse(per_vehicle or self.model or base.attitude, self.thrust_model or base.thrust)
 
 
+_PAPER_AIRFRAME = Airframe()  # the config's defaults are the plant's: the paper's vehicle
+
+
 @dataclass(frozen=True)
 class AirframeConfig:
-    mass_kg: float = 0.65
-    inertia_kg_m2: Vec3 = (7.5e-3, 7.5e-3, 1.3e-2)
-    drag_linear_n_s_m: Vec3 = (0.01, 0.01, 0.01)
-    drag_angular_n_m_s: Vec3 = (0.1, 0.1, 0.1)
-    arm_m: float = 0.2
-    torque_coeff: float = 3.1e-7
-    thrust_coeff: float = 1.5e-6
-    rotor_speed_max_rad_s: float = 2582.0
-    rotors_reversible: bool = False
-    airmode: bool = False
+    mass_kg: float = _PAPER_AIRFRAME.mass
+    inertia_kg_m2: Vec3 = _PAPER_AIRFRAME.inertia
+    drag_linear_n_s_m: Vec3 = _PAPER_AIRFRAME.drag_linear
+    drag_angular_n_m_s: Vec3 = _PAPER_AIRFRAME.drag_angular
+    arm_m: float = _PAPER_AIRFRAME.arm
+    torque_coeff: float = _PAPER_AIRFRAME.torque_coeff
+    thrust_coeff: float = _PAPER_AIRFRAME.thrust_coeff
+    rotor_speed_max_rad_s: float = _PAPER_AIRFRAME.rotor_speed_max
+    rotors_reversible: bool = _PAPER_AIRFRAME.reversible
+    airmode: bool = _PAPER_AIRFRAME.airmode
 
 
 @dataclass(frozen=True)

@@ -44,7 +44,8 @@ def test_the_lossy_flight_holds_the_formation(flown: dict[str, Any]) -> None:
     doc = flown["metrics"]
     assert doc["completed"] and not doc["diverged"] and doc["vehicles_lost"] == []
     assert flown["code"] == 0 and doc["verdict"] is None
-    assert max(doc["vehicles"]["leader"]["steady_mean_abs_m"]) <= 0.01
+    # 0.47-0.50 mm in four runs (local, loaded, CI): twice that
+    assert doc["vehicles"]["leader"]["steady_mean_norm_m"] <= 1e-3
     # the 10 s gust, timed on the fleet's scenario clock (9.98 s of mission time in one CI run)
     peaks = {n: v["events"][0]["peak_norm_m"] for n, v in doc["vehicles"].items() if v["role"] == "follower"}
     assert len(peaks) == 6 and all(p <= 0.5 for p in peaks.values()), peaks

@@ -67,6 +67,31 @@ def test_a_stamp_forged_a_second_ahead_moves_no_clock() -> None:
     assert track.accept(1040) == ("new", 1040) and track.outliers == 1
 
 
+def test_a_slow_stream_loses_only_its_first_interval() -> None:
+    """A ground station's 2 Hz LOCAL_POSITION_NED: 500 ms apart, beyond AHEAD_MS. The first
+    interval is confirmed by the next stamp; from then on the stream's own period sets how
+    far ahead a stamp may be (it used to refuse every other sample). A forged stamp far
+    beyond that period is still held."""
+    stamps = [1000 + 500 * k for k in range(8)]
+    assert _verdicts(stamps) == ["new", "held", "resumed", *["new"] * 5]
+    track = StampTrack()
+    for s in stamps:
+        track.accept(s)
+    assert track.accept(stamps[-1] + 1900)[0] == "held"  # 3.8 periods ahead
+    assert track.accept(stamps[-1] + 500) == ("new", stamps[-1] + 500) and track.outliers == 1
+
+
+def test_forged_stamps_cannot_widen_the_window_they_pass() -> None:
+    """A 50 Hz stream: a forged stamp 0.25 s ahead is within AHEAD_MS and taken, but does
+    not move the period (a median of the newest intervals), so a second forged 0.6 s further
+    ahead is held, not let through by a window the first one widened."""
+    track = StampTrack()
+    for s in range(1000, 1200, 20):
+        track.accept(s)
+    assert track.accept(1180 + 250)[0] == "new"
+    assert track.accept(1430 + 600)[0] == "held"
+
+
 def test_positions_beyond_physics_are_refused() -> None:
     prev = (1.0, Z3, Z3)
     assert implausible_position(np.array([math.nan, 0, 0]), Z3, prev, 1.02) == "not a finite number"

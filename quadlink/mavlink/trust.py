@@ -22,6 +22,7 @@ Pure decisions on numbers: the session calls them and counts what they refuse.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,9 +32,10 @@ Array = NDArray[np.float64]
 
 WRAP_MS = 1 << 32  # time_boot_ms is a uint32 of milliseconds: it wraps after 49.7 days
 JUMP_MS = 2000  # a stamp further back than this is a jump (a reboot?), to be confirmed ...
-AHEAD_MS = 300  # ... and one further ahead than this (15 samples at 50 Hz): one forged stamp
-# 0.3-2 s ahead would otherwise move the vehicle's clock, the mission's, and skip the checks
-# that compare a position with the one before
+AHEAD_MS = 300  # ... and one further ahead than this (15 samples at 50 Hz) or than
+AHEAD_PERIODS = 3  # this many of the stream's own intervals (a ground station's 1-2 Hz log):
+# one forged stamp 0.3-2 s ahead would otherwise move the vehicle's clock, the mission's, and
+# skip the checks that compare a position with the one before
 POSITION_MAX_M = 1e5
 SPEED_MAX_M_S = 100.0
 ACCEL_MAX_M_S2 = 100.0  # between two samples: beyond a quadrotor in flight ...
@@ -59,6 +61,9 @@ class StampTrack:
     pending: int | None = None  # a jump's stamp, waiting for the next to confirm it
     outliers: int = 0
     last_outlier: int | None = None
+    # the newest intervals taken [ms]: their median (one forged stamp does not move it) is how
+    # far apart the stream's stamps are
+    steps: deque[int] = field(default_factory=lambda: deque(maxlen=8))
 
     def accept(self, raw_ms: int) -> tuple[str, int]:
         u = int(raw_ms) + self.epoch * WRAP_MS
@@ -73,12 +78,14 @@ class StampTrack:
             return "held", u  # the jump's stamp again (ATTITUDE beside ATTITUDE_QUATERNION)
         if self.pending is not None and 0 < u - self.pending <= JUMP_MS:
             back = self.pending < self.last
+            self.steps.append(u - self.pending)
             self.pending = None
             self.last = u
             return ("reboot" if back else "resumed"), u
-        if 0 < d <= AHEAD_MS:
+        if 0 < d <= self._ahead_ms():
             self._drop_pending()
             self.last = u
+            self.steps.append(d)
             return "new", u
         if -JUMP_MS < d <= 0:
             return "old", u
@@ -92,8 +99,15 @@ class StampTrack:
             self.last_outlier = self.pending - self.epoch * WRAP_MS
             self.pending = None
 
+    def _ahead_ms(self) -> int:
+        if not self.steps:
+            return AHEAD_MS
+        period = sorted(self.steps)[len(self.steps) // 2]
+        return min(JUMP_MS, max(AHEAD_MS, AHEAD_PERIODS * period))
+
     def reset(self) -> None:
         self.last, self.epoch, self.pending = None, 0, None
+        self.steps.clear()
 
 
 def implausible_position(pos: Array, vel: Array, prev: tuple[float, Array, Array] | None, t_s: float) -> str:

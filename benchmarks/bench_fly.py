@@ -223,31 +223,31 @@ raise SystemExit(code)
 
 # (file ending, function): the costs of one control tick and of the loop around it
 PROFILED = [
-    ("quadlink/flight/run.py", "_mission", "the mission loop (the rows below: the whole process)"),
-    ("quadlink/flight/io.py", "pump", "select + drain every link + Session.handle"),
-    ("quadlink/mavlink/connection.py", "recv", "one link drained (pymavlink recv_msg loop)"),
+    ("quadlink/fly/run.py", "_mission", "the mission loop (the rows below: the whole process)"),
+    ("quadlink/fly/io.py", "pump", "select + drain every link + Session.handle"),
+    ("quadlink/mavlink/link.py", "recv", "one link drained (pymavlink recv_msg loop)"),
     ("pymavlink/dialects/v20/ardupilotmega.py", "decode", "pymavlink: one message decoded"),
     ("quadlink/mavlink/session.py", "handle", "one message taken by the session"),
-    ("quadlink/flightlog.py", "write", "one .tlog record"),
-    ("quadlink/flight/run.py", "service", "one pass over every vehicle"),
-    ("quadlink/flight/run.py", "_on_telemetry", "one vehicle's telemetry handled"),
-    ("quadlink/flight/run.py", "_control_tick", "one vehicle's control tick"),
+    ("quadlink/logs/tlog_writer.py", "write", "one .tlog record"),
+    ("quadlink/fly/run.py", "service", "one pass over every vehicle"),
+    ("quadlink/fly/run.py", "_on_telemetry", "one vehicle's telemetry handled"),
+    ("quadlink/fly/run.py", "_control_tick", "one vehicle's control tick"),
     (
-        "quadlink/flight/control.py",
+        "quadlink/fly/control.py",
         "leader_step",
         "the leader's RISE (the first call loads its compiled kernels)",
     ),
     (
-        "quadlink/flight/control.py",
+        "quadlink/fly/control.py",
         "follower_step",
         "a follower's ISMC (the first call loads its compiled kernels)",
     ),
-    ("quadlink/flight/control.py", "predicted", "a state prediction"),
-    ("quadlink/flight/run.py", "_record", "errors + signals logged per tick"),
+    ("quadlink/fly/control.py", "predicted", "a state prediction"),
+    ("quadlink/fly/run.py", "_record", "errors + signals logged per tick"),
     ("quadlink/mavlink/codec.py", "attitude_target", "SET_ATTITUDE_TARGET built"),
-    ("quadlink/mavlink/connection.py", "send", "one message packed and sent"),
-    ("quadlink/flight/run.py", "_watch", "failsafe watch, per service pass"),
-    ("quadlink/flight/run.py", "_watch_separation", "pairwise separation, per service pass"),
+    ("quadlink/mavlink/link.py", "send", "one message packed and sent"),
+    ("quadlink/fly/run.py", "_watch", "failsafe watch, per service pass"),
+    ("quadlink/fly/run.py", "_watch_separation", "pairwise separation, per service pass"),
 ]
 
 

@@ -45,8 +45,8 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from quadlink.mavlink.tlog import read_tlog
-from quadlink.mavlink.tlog_flight import read_flight_tlog
+from quadlink.logs.tlog import read_tlog
+from quadlink.logs.tlog_flight import read_flight_tlog
 
 GENERATOR_VERSION = 1  # bump when the generated log changes: the cache key
 BASELINE = "mavlogdump.py"
@@ -497,7 +497,7 @@ def first_call(path: Path) -> tuple[float, float]:
     """read_tlog's first call in a fresh process [s]: with numba's on-disk cache warm (this
     process has just filled it), and with an empty one (the compile a first install pays)."""
     code = (
-        "import sys, time; t = time.perf_counter(); from quadlink.mavlink.tlog import read_tlog; "
+        "import sys, time; t = time.perf_counter(); from quadlink.logs.tlog import read_tlog; "
         "read_tlog(sys.argv[1]); print(time.perf_counter() - t)"
     )
     out = []

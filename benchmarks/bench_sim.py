@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from quadlink.config import Rates, load_scenario
+from quadlink.config.scenario import Rates, load_scenario
 from quadlink.sim import Variation, simulate
 
 ROOT = Path(__file__).resolve().parents[1]

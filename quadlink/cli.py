@@ -9,9 +9,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from quadlink.report.jsonfile import write_json
+
 from . import __version__
 from .errors import FlightError, QuadlinkError, one_line
-from .jsonfile import write_json
 
 EXIT_OK = 0
 EXIT_FAILED = 1  # the run itself failed (diverged, limits not met)
@@ -26,10 +27,11 @@ def _default_out(kind: str) -> Path:
 def _run_sim(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from .config import load_scenario, with_duration
+    from quadlink.config.scenario import load_scenario, with_duration
+    from quadlink.report.metrics import format_table, summary_rows
+    from quadlink.report.paper_figures import all_figures
+
     from .control import JIT_ENABLED
-    from .metrics import format_table, summary_rows
-    from .plots import all_figures
     from .sim import simulate
     from .sim.report import metrics_document
     from .sim.runner import attitude_rate_warnings, print_progress
@@ -102,7 +104,7 @@ def _run_sim(args: argparse.Namespace) -> int:
 
 def _load_flight_config(path: str, duration: float | None) -> Any:
     """The scenario, checked for flight, and its signing keys (warnings printed)."""
-    from .config import check_flyable, load_scenario, signing_keys, with_duration
+    from quadlink.config.scenario import check_flyable, load_scenario, signing_keys, with_duration
 
     scenario = load_scenario(path)
     if duration is not None:
@@ -123,7 +125,7 @@ def _load_flight_config(path: str, duration: float | None) -> Any:
 
 
 def _run_check(args: argparse.Namespace) -> int:
-    from .flight.preflight import formation_checks
+    from quadlink.fly.preflight import formation_checks
 
     scenario, keys = _load_flight_config(args.config, None)
     checks = formation_checks(scenario)
@@ -149,10 +151,10 @@ def _run_fly(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from . import embedded
-    from .flight.run import Flight
-    from .flightlog import TlogWriter
-    from .metrics import format_table, summary_rows
+    from quadlink.fly import embedded
+    from quadlink.fly.run import Flight
+    from quadlink.logs.tlog_writer import TlogWriter
+    from quadlink.report.metrics import format_table, summary_rows
 
     scenario, keys = _load_flight_config(args.config, args.duration)
     out = (
@@ -310,7 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     check.add_argument("--config", required=True, help="flight YAML")
     check.set_defaults(func=_run_check)
-    from . import companion
+    from quadlink.companion import loop as companion
 
     comp = sub.add_parser(
         "companion",
@@ -319,7 +321,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     companion.add_arguments(comp)
     comp.set_defaults(func=companion.run_from_args)
-    from .flight import characterize
+    from quadlink.fly import characterize
 
     char = sub.add_parser(
         "characterize",

@@ -1,4 +1,4 @@
-"""The simulator's own frame conversions, kept apart from ``quadlink.frames`` on purpose: a
+"""The simulator's own frame conversions, kept apart from ``quadlink.model.frames`` on purpose: a
 frame bug on one side then shows up as a wrong flight instead of cancelling out.
 
 Inside the plant: world ENU (x east, y north, z up), body FLU, Euler ZYX (roll, pitch, yaw)

@@ -1,7 +1,7 @@
 """The simulator's own geodesy: world ENU (the tangent plane at the fleet's home) -> WGS-84
 latitude, longitude and height, for GLOBAL_POSITION_INT and HOME_POSITION.
 
-Written apart from ``quadlink.frames`` on purpose, and by another method (DESIGN.md s2): quadlink
+Written apart from ``quadlink.model.frames`` on purpose, and by another method (DESIGN.md s2): quadlink
 goes geodetic -> ECEF -> ENU; this goes ENU -> ECEF and then back to geodetic by Vermeille's
 closed form (H. Vermeille, "Direct transformation from geocentric coordinates to geodetic
 coordinates", Journal of Geodesy 76, 2002, 451-454), so that a mistake on one side shows up as

@@ -36,10 +36,10 @@ from typing import Any
 
 import numpy as np
 
+from quadlink.config.yamlfile import read_yaml
 from quadlink.errors import QuadlinkError
 from quadlink.plant.disturbances import Loads
 from quadlink.plant.dynamics import Airframe
-from quadlink.yamlfile import read_yaml
 
 # Eq. (66): the followers start on the hexagon of radius 6 m around the leader.
 PAPER_SPAWN = np.array(

@@ -524,7 +524,7 @@ def _stamps(data: bytes) -> tuple[int | None, int | None]:
 def check_setpoints(tlog: Path, max_tilt_deg: float) -> tuple[int, list[str]]:
     """Every SET_ATTITUDE_TARGET quadlink sent (system 255, component 191): finite, unit q,
     thrust 0..1, tilt within the limit. (count, problems)."""
-    from quadlink.mavlink.tlog import read_tlog
+    from quadlink.logs.tlog import read_tlog
 
     log = read_tlog(tlog, ["SET_ATTITUDE_TARGET"])
     col = log.columns.get("SET_ATTITUDE_TARGET")

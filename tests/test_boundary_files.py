@@ -16,9 +16,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from quadlink.config import load_gains, load_scenario
+from quadlink.config.scenario import load_gains, load_scenario
+from quadlink.config.yamlfile import MAX_BYTES, read_yaml
 from quadlink.errors import QuadlinkError
-from quadlink.yamlfile import MAX_BYTES, read_yaml
 from sitl_mock.scenario import _KEYS as _FLEET_KEYS
 from sitl_mock.scenario import load as load_fleet_scenario
 
@@ -339,11 +339,11 @@ def test_mutated_configs_load_or_refuse_in_one_line(tmp_path: Path, config: Path
 
 
 def test_mutated_fleet_scenarios_load_or_refuse(tmp_path: Path) -> None:
-    from quadlink.config import load_scenario as load
-    from quadlink.embedded import sim_scenario
+    from quadlink.config.scenario import load_scenario as load
+    from quadlink.fly.embedded import sim_scenario
 
     doc = sim_scenario(load(ROOT / "configs" / "formation.yaml"))
-    doc = {k: v for k, v in doc.items() if k in _FLEET_KEYS}  # as quadlink.embedded writes it
+    doc = {k: v for k, v in doc.items() if k in _FLEET_KEYS}  # as quadlink.fly.embedded writes it
     text = yaml.safe_dump(doc, sort_keys=False)
     rng = random.Random("boundary-sitl")
     path = tmp_path / "scenario.yaml"

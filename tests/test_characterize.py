@@ -26,7 +26,7 @@ import pytest
 import yaml
 
 from quadlink.control.response import fopdt_response
-from quadlink.flight.steptest import (
+from quadlink.fly.steptest import (
     HeightHold,
     Options,
     Samples,

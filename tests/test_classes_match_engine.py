@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from quadlink.config import LimitsConfig, load_scenario
+from quadlink.config.scenario import LimitsConfig, load_scenario
 from quadlink.control import AttitudeRise, FollowerIsmc, Ismc, LeaderRise, Limits
 from quadlink.control.follower import formation_error
 from quadlink.plant.disturbances import Loads

@@ -22,7 +22,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from sitl_client import PX4_OFFBOARD, Client, quat_ned
 
-from quadlink.companion import (
+from quadlink.companion.loop import (
     COMPANION_250HZ,
     COMPANION_TD_R,
     DEFAULT_INERTIA,

@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from quadlink.config import load_scenario, scenario_from_dict
+from quadlink.config.scenario import load_scenario, scenario_from_dict
 from quadlink.errors import QuadlinkError
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -14,13 +14,13 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from quadlink import frames
-from quadlink.config import check_flyable, load_scenario
+from quadlink.config.scenario import check_flyable, load_scenario
 from quadlink.errors import QuadlinkError
-from quadlink.flight.control import Kinematics, commanded_accel
-from quadlink.flight.preflight import formation_checks
-from quadlink.flightlog import TlogWriter
+from quadlink.fly.control import Kinematics, commanded_accel
+from quadlink.fly.preflight import formation_checks
+from quadlink.logs.tlog_writer import TlogWriter
 from quadlink.mavlink import codec
+from quadlink.model import frames
 from tests.flyhelp import ROOT, formation_config
 
 
@@ -160,7 +160,7 @@ def test_formation_geometry_checks(tmp_path: Path) -> None:
 def test_batched_followers_equal_one_by_one() -> None:
     from quadlink.control.gains import PAPER
     from quadlink.control.leader import Limits
-    from quadlink.flight.control import FollowerTick, OuterLoop, followers_step
+    from quadlink.fly.control import FollowerTick, OuterLoop, followers_step
 
     rng = np.random.default_rng(3)
 
@@ -188,7 +188,7 @@ def test_a_link_survives_garbage_and_counts_it(tmp_path: Path) -> None:
     and the tlog holds exactly what was returned."""
     import socket
 
-    from quadlink.mavlink.connection import Link
+    from quadlink.mavlink.link import Link
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))

@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from quadlink import embedded
-from quadlink.config import load_scenario
+from quadlink.config.scenario import load_scenario
+from quadlink.fly import embedded
 from tests.flyhelp import TlogTail, fly, formation_config, read_tlog, tick_records
 
 NAV_LAND = 21

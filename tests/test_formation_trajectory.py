@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from quadlink.formation import RotatingPolygon, StaticOffsets, slot_positions
-from quadlink.trajectory import Circle, Figure8, Line, Waypoints
+from quadlink.model.formation import RotatingPolygon, StaticOffsets, slot_positions
+from quadlink.model.trajectory import Circle, Figure8, Line, Waypoints
 
 
 def test_hexagon_is_eq65() -> None:

@@ -1,4 +1,4 @@
-"""quadlink.frames against rotation matrices built from first principles (not against
+"""quadlink.model.frames against rotation matrices built from first principles (not against
 sitl_mock's frames, which must stay independent)."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from quadlink import frames
+from quadlink.model import frames
 
 T = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # ENU <-> NED (either way)
 B = np.diag([1.0, -1.0, -1.0])  # FLU <-> FRD

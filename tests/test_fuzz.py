@@ -15,7 +15,7 @@ from flyhelp import formation_config
 from fuzzframes import CHECKED_FROM_GCS, CHECKED_FROM_VEHICLE, FrameFuzzer, check_setpoints, fuzz_flight
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from quadlink.mavlink.connection import Link
+from quadlink.mavlink.link import Link
 from sitl_mock.harness import free_base_port
 
 FRAMES = 100_000
@@ -130,7 +130,7 @@ def test_a_flight_fuzzed_with_100k_frames_completes(tmp_path: Path) -> None:
 
 def test_the_setpoint_check_can_fail(tmp_path: Path) -> None:
     """check_setpoints reads quadlink's own SET_ATTITUDE_TARGET from a log and finds a bad one."""
-    from quadlink.flightlog import TlogWriter
+    from quadlink.logs.tlog_writer import TlogWriter
 
     enc = mav.MAVLink(None, srcSystem=255, srcComponent=191)
     w = TlogWriter(tmp_path / "x.tlog")

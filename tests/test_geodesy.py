@@ -1,6 +1,6 @@
 """WGS-84 geodesy on both sides of the link, against values neither side computed.
 
-quadlink (``quadlink.frames``: geodetic -> ECEF -> ENU) and sitl_mock (``sitl_mock.geodesy``:
+quadlink (``quadlink.model.frames``: geodetic -> ECEF -> ENU) and sitl_mock (``sitl_mock.geodesy``:
 ENU -> ECEF -> geodetic by Vermeille's closed form) are written apart and by different
 methods, and each is held to numbers from GeographicLib (C. F. F. Karney), the reference
 implementation of these conversions:
@@ -27,8 +27,8 @@ import numpy as np
 import pytest
 from sitl_client import Client
 
-from quadlink import frames
 from quadlink.mavlink import codec
+from quadlink.model import frames
 from sitl_mock import geodesy
 from sitl_mock.harness import free_base_port, running_fleet
 from sitl_mock.server import FleetConfig

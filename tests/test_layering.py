@@ -50,10 +50,10 @@ def test_sitl_mock_uses_only_quadlink_control() -> None:
         bad = [
             n
             for n in names
-            # quadlink.yamlfile: the project's one YAML reader (bounded: sizes, aliases, keys)
+            # quadlink.config.yamlfile: the project's one YAML reader (bounded: sizes, aliases, keys)
             if n.startswith("quadlink")
             and not n.startswith(
-                ("quadlink.control", "quadlink.plant", "quadlink.errors", "quadlink.yamlfile")
+                ("quadlink.control", "quadlink.plant", "quadlink.errors", "quadlink.config.yamlfile")
             )
         ]
         assert not bad, f"{mod} imports {bad}"
@@ -79,8 +79,19 @@ def test_the_plant_imports_only_numpy_and_the_control_kernels() -> None:
 
 
 def test_bottom_layer_imports_nothing_above_it() -> None:
-    bottom = ("quadlink/control", "quadlink/plant", "quadlink/formation.py", "quadlink/trajectory.py")
-    upper = ("quadlink.sim", "quadlink.cli", "quadlink.config", "quadlink.plots", "quadlink.metrics")
+    bottom = (
+        "quadlink/control",
+        "quadlink/plant",
+        "quadlink/model/formation.py",
+        "quadlink/model/trajectory.py",
+    )
+    upper = (
+        "quadlink.sim",
+        "quadlink.cli",
+        "quadlink.config.scenario",
+        "quadlink.report.paper_figures",
+        "quadlink.report.metrics",
+    )
     for mod, names in _modules("quadlink").items():
         if mod.startswith(bottom):
             assert not [n for n in names if n.startswith(upper)], mod
@@ -89,12 +100,12 @@ def test_bottom_layer_imports_nothing_above_it() -> None:
 def test_only_the_mavlink_package_touches_pymavlink() -> None:
     for mod, names in _modules("quadlink").items():
         if any(n.startswith("pymavlink") for n in names):
-            assert mod.startswith("quadlink/mavlink/"), f"{mod} imports pymavlink"
+            assert mod.startswith(("quadlink/mavlink/", "quadlink/logs/")), f"{mod} imports pymavlink"
 
 
 def test_frames_change_only_in_quadlink_frames() -> None:
     """The idioms of a hand-made frame change (the x/y swap with z flipped, the quarter-turn of
-    yaw, the FRD sign flips) appear in quadlink/frames.py and nowhere else in quadlink."""
+    yaw, the FRD sign flips) appear in quadlink/model/frames.py and nowhere else in quadlink."""
     import re
 
     idioms = [
@@ -104,12 +115,12 @@ def test_frames_change_only_in_quadlink_frames() -> None:
         re.compile(r"diag\(\s*\[\s*1(\.0)?\s*,\s*-1"),  # FLU <-> FRD matrix
     ]
     for mod in _modules("quadlink"):
-        if mod == "quadlink/frames.py":
+        if mod == "quadlink/model/frames.py":
             continue
         text = (ROOT / mod).read_text()
         for idiom in idioms:
             assert not idiom.search(text), (
-                f"{mod} changes frames by hand ({idiom.pattern}): use quadlink.frames"
+                f"{mod} changes frames by hand ({idiom.pattern}): use quadlink.model.frames"
             )
     # and the patterns do catch what they are for
     bad = [

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from quadlink.metrics import event_metrics, settle_time, vehicle_metrics
+from quadlink.report.metrics import event_metrics, settle_time, vehicle_metrics
 
 
 def test_settle_time_cases() -> None:
@@ -50,7 +50,7 @@ def test_vehicle_metrics_shape() -> None:
 
 
 def test_no_events_no_event_metrics() -> None:
-    from quadlink.metrics import event_metrics, vehicle_metrics
+    from quadlink.report.metrics import event_metrics, vehicle_metrics
 
     t = np.linspace(0.0, 10.0, 101)
     err = np.zeros((101, 3))

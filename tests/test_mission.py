@@ -1,4 +1,4 @@
-"""The mission as flown (quadlink.mission, quadlink.flight.plan): joins and headings within
+"""The mission as flown (quadlink.model.mission, quadlink.fly.plan): joins and headings within
 their bounds, and the plan built from where the vehicles stand."""
 
 from __future__ import annotations
@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from quadlink.config import load_scenario
-from quadlink.flight.control import Kinematics
-from quadlink.flight.plan import plan_mission
-from quadlink.flight.verdict import ToleranceWatch, failure_line, oscillating, phases
-from quadlink.formation import offsets_in_world
-from quadlink.mission import Heading, Join, MissionReference, plan_join, travel_time
+from quadlink.config.scenario import load_scenario
+from quadlink.fly.control import Kinematics
+from quadlink.fly.plan import plan_mission
+from quadlink.fly.verdict import ToleranceWatch, failure_line, oscillating, phases
+from quadlink.model.formation import offsets_in_world
+from quadlink.model.mission import Heading, Join, MissionReference, plan_join, travel_time
 from tests.flyhelp import formation_config
 
 T = np.linspace(0.0, 30.0, 30001)

@@ -22,11 +22,11 @@ from pymavlink import DFReader
 from pyulog import ULog
 from sitl_client import Client, quat_ned
 
-from quadlink import frames
 from quadlink.errors import QuadlinkError
-from quadlink.flightdata import VehicleLog
-from quadlink.mavlink.dataflash import read_dataflash
-from quadlink.replay.ulog import read_ulog
+from quadlink.logs.dataflash import read_dataflash
+from quadlink.logs.flightlog import VehicleLog
+from quadlink.logs.ulog import read_ulog
+from quadlink.model import frames
 from sitl_mock.onboardlog import PX4_TOPICS, ULogWriter
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from quadlink.config import load_scenario
+from quadlink.config.scenario import load_scenario
 from quadlink.sim import simulate
 from quadlink.sim.report import metrics_document
 
@@ -109,7 +109,7 @@ def test_divergence_is_reported_with_what_was_recorded() -> None:
 def test_sampled_attitude_rise_needs_2khz_for_a_lighter_vehicle() -> None:
     """DESIGN.md s6, measured: 30 % lighter (inertia x0.7) diverges at 1 kHz, flies at 2 kHz,
     and the pre-flight ratio check says so before the run."""
-    from quadlink.config import Rates
+    from quadlink.config.scenario import Rates
     from quadlink.sim.runner import attitude_rate_warnings
 
     base = load_scenario(PAPER, followers="quadrotor")
@@ -142,7 +142,7 @@ def test_tilt_limited_flight_config_rides_a_horizontal_gust() -> None:
     """The flight-config shape of DESIGN.md s6: 45-degree tilt, thrust within [0.1, 2] m g,
     the pulse as a horizontal gust, outer loops at 50 Hz, quadrotor followers. The limits are
     hit, the anti-windup keeps the settling short, and no vehicle tilts past the limit."""
-    from quadlink.config import LimitsConfig, Rates
+    from quadlink.config.scenario import LimitsConfig, Rates
 
     base = load_scenario(PAPER, followers="quadrotor")
     s = replace(

@@ -459,7 +459,7 @@ def test_a_log_of_positions_only_and_rates_only_setpoints(tmp_path: Path) -> Non
     gives a track, modes and link figures; a rates-only setpoint is not drawn as an attitude."""
     from pymavlink.dialects.v20 import ardupilotmega as mav
 
-    from quadlink.flightlog import TlogWriter
+    from quadlink.logs.tlog_writer import TlogWriter
 
     vehicle, gcs = (
         mav.MAVLink(None, srcSystem=3, srcComponent=1),

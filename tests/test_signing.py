@@ -12,7 +12,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from quadlink import cli
-from quadlink.config import load_scenario, signing_keys
+from quadlink.config.scenario import load_scenario, signing_keys
 from quadlink.errors import QuadlinkError
 from quadlink.mavlink import signing
 from sitl_mock import signing as vehicle_signing
@@ -91,7 +91,7 @@ def test_our_timestamps_never_go_backwards() -> None:
     s = signing.LinkSigning(KEY, 7, clock=lambda: clock[0])
     assert signing.timestamp_of_unix(signing.EPOCH_UNIX_S + 1.5) == 150_000
     enc = mav.MAVLink(None, srcSystem=255, srcComponent=191)
-    from quadlink.mavlink.connection import _Signing
+    from quadlink.mavlink.link import _Signing
 
     enc.signing = _Signing(s)
     stamps = []

@@ -14,7 +14,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from sitl_client import Client
 
 from quadlink.mavlink import signing
-from quadlink.mavlink.connection import Link
+from quadlink.mavlink.link import Link
 from sitl_mock.harness import free_base_port, running_fleet
 from sitl_mock.server import Fleet, FleetConfig
 

@@ -1,4 +1,4 @@
-"""quadlink.mavlink.tlog and .playback on real logs: made in tmp_path with pymavlink's own
+"""quadlink.logs.tlog and .playback on real logs: made in tmp_path with pymavlink's own
 encoder (MAVLink 2 plain and signed, MAVLink 1) and quadlink's TlogWriter, read back against
 pymavlink's decoding and counting; damaged in each way a log gets damaged; and played onto a
 real UDP socket."""
@@ -21,9 +21,9 @@ import numpy as np
 import pytest
 
 from quadlink.errors import QuadlinkError
-from quadlink.flightlog import TlogWriter
-from quadlink.mavlink import playback
-from quadlink.mavlink.tlog import Tlog, looks_like_tlog, read_tlog
+from quadlink.logs.tlog import Tlog, looks_like_tlog, read_tlog
+from quadlink.logs.tlog_writer import TlogWriter
+from quadlink.replay import playback
 
 # pymavlink after quadlink.mavlink, which puts it in MAVLink 2 (MAVLINK20)
 from pymavlink import mavutil  # isort: skip
@@ -406,7 +406,7 @@ def test_plain_python_reads_the_same(tmp_path: Path) -> None:
     path = tmp_path / "damaged.tlog"
     path.write_bytes(data)
     code = (
-        "import sys; from quadlink.mavlink.tlog import read_tlog; s = read_tlog(sys.argv[1]).stats; "
+        "import sys; from quadlink.logs.tlog import read_tlog; s = read_tlog(sys.argv[1]).stats; "
         "print(s.records, s.bad_crc, s.unknown_ids, s.skipped_bytes, s.truncated_bytes)"
     )
     env = {**os.environ, "QUADLINK_NO_JIT": "1"}

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from quadlink.flightdata import Kinematic
-from quadlink.mavlink.connection import Link
+from quadlink.logs.flightlog import Kinematic
+from quadlink.mavlink.link import Link
 from quadlink.mavlink.session import Session
 from quadlink.mavlink.trust import (
     AHEAD_MS,

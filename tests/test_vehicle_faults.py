@@ -1,6 +1,6 @@
 """sitl_mock's faults of what a vehicle says (sitl_mock/faults.py), one kind at a time, over a
 real UDP socket from an in-process fleet ticked by hand (simulated time only); the spec's
-parser and its messages; and the laws' step cap (quadlink.control._clock.MAX_STEP_S)."""
+parser and its messages; and the laws' step cap (quadlink.control.timestep.MAX_STEP_S)."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from quadlink.control._clock import MAX_STEP_S, Clock
 from quadlink.control.ismc import Ismc, IsmcGains
 from quadlink.control.rise import Rise, RiseGains
+from quadlink.control.timestep import MAX_STEP_S, Clock
 from sitl_mock.faults import CLOCK_JUMP_MS, REBOOT_S, Faults, FaultSpecError, parse_spec
 from sitl_mock.harness import free_base_port
 from sitl_mock.server import Fleet, FleetConfig

@@ -3,7 +3,8 @@
 Every law takes time steps from the caller and works on a batch of vehicles (first axis).
 """
 
-from ._kernel import JIT_ENABLED, inline_kernel, kernel
+from quadlink.control.jit import JIT_ENABLED, inline_kernel, kernel
+
 from .attitude import AttitudeRise
 from .differentiator import TrackingDifferentiator
 from .follower import FollowerIsmc

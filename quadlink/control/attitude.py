@@ -10,8 +10,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from ._clock import Clock
-from ._kernel import kernel
+from quadlink.control.jit import kernel
+from quadlink.control.timestep import Clock
+
 from .differentiator import td_step, wrap_pi
 from .pd import pd_step
 from .rise import RiseGains, rise_step

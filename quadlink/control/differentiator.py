@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from ._clock import Clock
-from ._kernel import kernel
+from quadlink.control.jit import kernel
+from quadlink.control.timestep import Clock
 
 Array = NDArray[np.float64]
 

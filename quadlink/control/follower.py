@@ -10,8 +10,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from ._clock import Clock
-from ._kernel import kernel
+from quadlink.control.jit import kernel
+from quadlink.control.timestep import Clock
+
 from .constants import GRAVITY
 from .inverter import Bound, invert, limit_thrust_vector
 from .ismc import IsmcGains, ismc_step

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from ._kernel import kernel
+from quadlink.control.jit import kernel
 
 Array = NDArray[np.float64]
 Bound = float | Array  # a thrust bound [N]: one for all vehicles, or one each (n,)

@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from ._clock import Clock
-from ._kernel import kernel
+from quadlink.control.jit import kernel
+from quadlink.control.timestep import Clock
 
 Array = NDArray[np.float64]
 

@@ -11,8 +11,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ._clock import Clock
-from ._kernel import kernel
+from quadlink.control.jit import kernel
+from quadlink.control.timestep import Clock
+
 from .inverter import Bound, invert, limit_thrust_vector
 from .pd import pd_step
 from .rise import RiseGains, rise_step

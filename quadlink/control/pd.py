@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ._kernel import kernel
+from quadlink.control.jit import kernel
 
 Array = NDArray[np.float64]
 

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from .. import frames
+from quadlink.model import frames
 
 Array = NDArray[np.float64]
 
@@ -68,7 +68,7 @@ WORLD_FIELDS = (
     "t0_ms",
     "hover_throttle",
     "weight_n",
-    # the mission plan (quadlink.mission): its join path, and for the leader the heading; a log
+    # the mission plan (quadlink.model.mission): its join path, and for the leader the heading; a log
     # from before the plan holds zeros here, which is no join and the reference's own yaw
     "join_x_m",
     "join_y_m",
@@ -80,7 +80,7 @@ WORLD_FIELDS = (
     "join_vx_m_s",
     "join_vy_m_s",
     "join_vz_m_s",
-    "frame_yaw_rad",  # the slots' frame (quadlink.flight.plan) ...
+    "frame_yaw_rad",  # the slots' frame (quadlink.fly.plan) ...
     "frame_given",  # ... 1: logged (before it, 0: the leader's measured yaw was the frame)
 )
 

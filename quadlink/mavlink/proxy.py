@@ -32,10 +32,11 @@ import numpy as np
 from numpy.typing import NDArray
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from .. import frames
+from quadlink.mavlink.link import Link
+from quadlink.model import frames
+
 from . import modes
 from .codec import Attitude, attitude_of
-from .connection import Link
 from .modes import AP_LAND, AP_LOITER, PX4_AUTO_MAIN, PX4_LAND_SUB, PX4_LOITER_SUB
 
 Array = NDArray[np.float64]

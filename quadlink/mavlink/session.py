@@ -20,9 +20,10 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from quadlink.mavlink.link import Link, command_name, result_name
+
 from . import modes, signing
 from .codec import Attitude, Geodetic, Position, attitude_of, global_of, home_of, position_of
-from .connection import Link, command_name, result_name
 from .modes import AP_GUIDED, AP_LOITER, ARDUPILOT, PX4, PX4_AUTO_MAIN, PX4_LOITER_SUB, PX4_OFFBOARD_MAIN
 from .trust import PositionGate, SenderTracks, StampTrack, implausible_attitude
 

@@ -12,12 +12,13 @@ from typing import Any
 
 import numpy as np
 
-from ..config import Scenario, load_gains, load_scenario
+from quadlink.config.scenario import Scenario, load_gains, load_scenario
+from quadlink.fly.record import follower_errors, leader_errors
+from quadlink.logs.flightlog import FlightLog
+from quadlink.report.jsonfile import write_json
+from quadlink.report.metrics import format_table, summary_rows
+
 from ..errors import QuadlinkError
-from ..flight.record import follower_errors, leader_errors
-from ..flightdata import FlightLog
-from ..jsonfile import write_json
-from ..metrics import format_table, summary_rows
 from . import measure, whatif
 from .load import read_logs
 from .rebuild import Flight, Member, rebuild
@@ -86,8 +87,8 @@ def run(
     extra_tables["messages (STATUSTEXT)"] = measure.text_rows(doc)[: MAX_TEXT_ROWS + 1]
     step("quadlink replay: drawing the figures")
     view = _view(f, s, doc)
-    from .figures import draw
-    from .html import write_index
+    from quadlink.report.html import write_index
+    from quadlink.report.replay_figures import draw
 
     figures = draw(view, out)
     if "what_if" in doc:
@@ -201,7 +202,7 @@ def _what_if(
     vehicles = whatif.what_if(f, s, gain_set, progress=progress)
     if shown[0]:
         print(file=sys.stderr)
-    from .figures import draw_whatif
+    from quadlink.report.replay_figures import draw_whatif
 
     draw_whatif(vehicles, f"flown ({s.gains_profile})", f"what-if ({profile})", out)
     return {
@@ -227,8 +228,8 @@ def _check_host(url: str) -> None:
 def _play(flog: FlightLog, url: str, speed: float, quiet: bool, log: Log) -> int:
     if flog.format != "tlog":
         raise QuadlinkError(f"--play: expected a .tlog (MAVLink packets to send), got a {flog.format} log")
-    from ..mavlink.playback import play
-    from ..mavlink.tlog import read_tlog
+    from quadlink.logs.tlog import read_tlog
+    from quadlink.replay.playback import play
 
     _check_host(url)
 

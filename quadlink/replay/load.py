@@ -11,8 +11,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+from quadlink.logs.flightlog import FlightLog
+
 from ..errors import QuadlinkError
-from ..flightdata import FlightLog
 
 _ULOG_MAGIC = b"ULog\x01\x12\x35"
 _DATAFLASH_MAGIC = b"\xa3\x95"
@@ -37,14 +38,14 @@ def log_format(path: Path) -> str:
 def read_one(path: Path) -> FlightLog:
     kind = log_format(path)
     if kind == "ulog":
-        from .ulog import read_ulog
+        from quadlink.logs.ulog import read_ulog
 
         return read_ulog(path)
     if kind == "dataflash":
-        from ..mavlink.dataflash import read_dataflash
+        from quadlink.logs.dataflash import read_dataflash
 
         return read_dataflash(path)
-    from ..mavlink.tlog_flight import read_flight_tlog
+    from quadlink.logs.tlog_flight import read_flight_tlog
 
     return read_flight_tlog(path)
 

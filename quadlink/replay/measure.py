@@ -14,10 +14,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..config import MetricsConfig, Scenario
-from ..flight.record import metrics_document
+from quadlink.config.scenario import MetricsConfig, Scenario
+from quadlink.fly.record import metrics_document
+from quadlink.report.metrics import vehicle_metrics
+
 from ..mavlink.codec import SIGNAL_FIELDS
-from ..metrics import vehicle_metrics
 from .rebuild import Flight, Member
 
 Array = NDArray[np.float64]

@@ -17,17 +17,18 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from ..config import Scenario
+from quadlink.config.scenario import Scenario
+from quadlink.fly.record import Track
+from quadlink.logs.flightlog import FlightLog, Kinematic, QuadlinkRecords, VehicleLog
+from quadlink.model.formation import offsets_in_world
+from quadlink.model.frames import geodetic_to_enu
+from quadlink.model.mission import Heading, Join, MissionReference
+from quadlink.model.trajectory import Trajectory
+
 from ..errors import QuadlinkError
-from ..flight.record import Track
-from ..flightdata import FlightLog, Kinematic, QuadlinkRecords, VehicleLog
-from ..formation import offsets_in_world
-from ..frames import geodetic_to_enu
 from ..mavlink.codec import SIGNAL_FIELDS
 from ..mavlink.modes import follows_setpoints_name
 from ..mavlink.trust import PositionGate, StampTrack
-from ..mission import Heading, Join, MissionReference
-from ..trajectory import Trajectory
 
 Array = NDArray[np.float64]
 _SIG = {name: k for k, name in enumerate(SIGNAL_FIELDS)}
@@ -77,7 +78,7 @@ class Flight:
 
     def reference(self, s: Scenario) -> Trajectory:
         """What the leader was asked to fly: the config's reference with the flight's heading
-        and the leader's join (``quadlink.mission``), as ``quadlink fly`` flew it."""
+        and the leader's join (``quadlink.model.mission``), as ``quadlink fly`` flew it."""
         lead = next((m for m in self.members if m.role == "leader"), None)
         join = lead.join if lead is not None else Join()
         if self.heading is None and join.duration_s <= 0.0:

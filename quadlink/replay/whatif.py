@@ -22,12 +22,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .. import frames
-from ..config import Scenario
-from ..control.constants import GRAVITY
-from ..control.gains import GainSet
-from ..control.leader import Limits
-from ..flight.control import (
+from quadlink.config.scenario import Scenario
+from quadlink.fly.control import (
     BiasObserver,
     Command,
     FollowerTick,
@@ -36,6 +32,11 @@ from ..flight.control import (
     followers_step,
     joining,
 )
+from quadlink.model import frames
+
+from ..control.constants import GRAVITY
+from ..control.gains import GainSet
+from ..control.leader import Limits
 from ..mavlink.codec import SIGNAL_FIELDS, ThrustProfile
 from .rebuild import Flight, Member, accepted
 from .result import WhatIfVehicle

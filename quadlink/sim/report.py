@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from quadlink.control.constants import GRAVITY
-from quadlink.metrics import vehicle_metrics
+from quadlink.report.metrics import vehicle_metrics
 
 from .runner import SimResult
 

@@ -15,7 +15,7 @@ from typing import TextIO
 import numpy as np
 from numpy.typing import NDArray
 
-from quadlink.config import Scenario
+from quadlink.config.scenario import Scenario
 from quadlink.control.attitude import sampled_gain_ratio
 from quadlink.control.gain_rule import derive
 from quadlink.control.gains import GainSet

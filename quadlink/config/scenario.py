@@ -19,19 +19,27 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from ._confignode import Node as _Node
-from ._confignode import show as _show
-from ._confignode import vec3 as _vec3
-from .control.gain_rule import DEFAULT_RESPONSES, ResponseModel, VehicleResponse
-from .control.gains import PROFILES, GainSet
-from .control.ismc import IsmcGains
-from .control.pd import PdGains
-from .control.rise import RiseGains
-from .errors import QuadlinkError
-from .flightconfig import MAX_STREAM_HZ, FlightConfig, key_file_path, read_flight, read_key_file, url_problem
-from .formation import Formation, RotatingPolygon, StaticOffsets, slot_positions
-from .plant.dynamics import Airframe
-from .trajectory import Circle, Figure8, Line, Trajectory, Waypoints
+from quadlink.config.flight import (
+    MAX_STREAM_HZ,
+    FlightConfig,
+    key_file_path,
+    read_flight,
+    read_key_file,
+    url_problem,
+)
+from quadlink.config.node import Node as _Node
+from quadlink.config.node import show as _show
+from quadlink.config.node import vec3 as _vec3
+from quadlink.control.gain_rule import DEFAULT_RESPONSES, ResponseModel, VehicleResponse
+from quadlink.control.gains import PROFILES, GainSet
+from quadlink.control.ismc import IsmcGains
+from quadlink.control.pd import PdGains
+from quadlink.control.rise import RiseGains
+from quadlink.errors import QuadlinkError
+from quadlink.model.formation import Formation, RotatingPolygon, StaticOffsets, slot_positions
+from quadlink.model.trajectory import Circle, Figure8, Line, Trajectory, Waypoints
+from quadlink.plant.dynamics import Airframe
+
 from .yamlfile import read_yaml
 
 Vec3 = tuple[float, float, float]

@@ -9,11 +9,12 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from quadlink.logs.tlog_writer import TlogWriter
+from quadlink.mavlink.link import SOURCE_COMPONENT, SOURCE_SYSTEM
+
 from ..errors import FlightError
-from ..flightlog import TlogWriter
 from ..mavlink import mav
 from ..mavlink.codec import LogEncoder
-from ..mavlink.connection import SOURCE_COMPONENT, SOURCE_SYSTEM
 from .vehicle import FlightVehicle
 
 Log = Callable[[str], None]

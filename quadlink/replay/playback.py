@@ -16,9 +16,8 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from pymavlink import mavutil
-
 from ..errors import QuadlinkError
+from ..mavlink.link import open_raw
 
 SOURCE_SYSTEM = 255  # a ground station's: the link's own heartbeats, were any sent, are not a vehicle's
 PROGRESS_EVERY_S = 0.1  # at most ~10 progress calls a second
@@ -110,13 +109,7 @@ def _open(url: str) -> Any:
         raise QuadlinkError(
             f"{url}: expected udpout:HOST:PORT, udpin:HOST:PORT, tcp:HOST:PORT or a serial device"
         )
-    kw: dict[str, Any] = {"source_system": SOURCE_SYSTEM, "dialect": "ardupilotmega"}
-    if url.startswith("tcp:"):
-        kw["retries"] = 0  # one attempt, an error line, rather than pymavlink's retry prints
-    try:
-        return mavutil.mavlink_connection(url, **kw)
-    except (OSError, ValueError) as exc:  # ValueError: a host or port pymavlink cannot parse
-        raise QuadlinkError(f"{url}: cannot open the link: {getattr(exc, 'strerror', None) or exc}") from None
+    return open_raw(url, SOURCE_SYSTEM)
 
 
 def _send(

@@ -9,7 +9,7 @@ import reprlib
 from collections.abc import Mapping
 from typing import Any
 
-from .errors import QuadlinkError
+from quadlink.errors import QuadlinkError
 
 Vec3 = tuple[float, float, float]
 

@@ -15,11 +15,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..config import Scenario
-from ..formation import offsets_in_world
-from ..metrics import vehicle_metrics
-from ..mission import Join, MissionReference
-from ..trajectory import Trajectory
+from quadlink.config.scenario import Scenario
+from quadlink.model.formation import offsets_in_world
+from quadlink.model.mission import Join, MissionReference
+from quadlink.model.trajectory import Trajectory
+from quadlink.report.metrics import vehicle_metrics
+
 from .verdict import DISTURBED_S, JOIN_SETTLE_S, phases
 
 Array = NDArray[np.float64]
@@ -116,7 +117,7 @@ def metrics_document(
     scenario_offset_s: when the simulator's disturbance clock started, in mission time (its
     events are that much later on the mission clock); ref_shift (3,) [m]: added to the
     leader's reference (a take-off start flies it that much higher); reference and joins
-    (by track): the mission plan's (``quadlink.mission``), where a flight had one."""
+    (by track): the mission plan's (``quadlink.model.mission``), where a flight had one."""
     events = s.disturbances.event_times() if s.flight.sim is not None else []
     events = [e + scenario_offset_s for e in events]
     leads = s.disturbances.event_leads() if s.flight.sim is not None else []

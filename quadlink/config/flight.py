@@ -1,5 +1,5 @@
 """The parts of a config that only ``quadlink fly`` reads: links, world frame, flight phases,
-timeouts, failsafes, the embedded simulator and logging (the rest is ``quadlink.config``).
+timeouts, failsafes, the embedded simulator and logging (the rest is ``quadlink.config.scenario``).
 
 Keys, every one optional::
 
@@ -24,8 +24,8 @@ import stat
 from dataclasses import dataclass
 from pathlib import Path
 
-from ._confignode import Node, show
-from .errors import QuadlinkError
+from quadlink.config.node import Node, show
+from quadlink.errors import QuadlinkError
 
 MAX_STREAM_HZ = 250.0  # the fastest telemetry PX4, ArduPilot and sitl_mock stream on request
 MAX_WAIT_S = 3600.0  # any timeout or hold: longer is a typo, and a wait that long looks like a hang

@@ -1,7 +1,7 @@
 """Read a PX4 ULog (``.ulg``) into a ``FlightLog``: one vehicle, on its boot clock.
 
 PX4's parser (pyulog) reads the file; this module picks the topics a flight review needs and
-turns them into quadlink's frames with ``quadlink.frames`` only:
+turns them into quadlink's frames with ``quadlink.model.frames`` only:
 
 - ``vehicle_local_position`` x, y, z, vx, vy, vz (NED from the EKF origin; NaN where its
   ``*_valid`` flags say so), ``vehicle_global_position`` lat, lon, alt;
@@ -32,9 +32,19 @@ import numpy as np
 from numpy.typing import NDArray
 from pyulog import ULog
 
-from .. import frames
+from quadlink.logs.flightlog import (
+    Attitudes,
+    FlightLog,
+    Geodetics,
+    Kinematic,
+    Setpoints,
+    Text,
+    VehicleLog,
+    one_vehicle,
+)
+from quadlink.model import frames
+
 from ..errors import QuadlinkError
-from ..flightdata import Attitudes, FlightLog, Geodetics, Kinematic, Setpoints, Text, VehicleLog, one_vehicle
 
 Array = NDArray[np.float64]
 Columns = dict[str, NDArray[Any]]

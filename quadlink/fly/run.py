@@ -19,16 +19,17 @@ from typing import Any
 
 import numpy as np
 
-from ..config import Scenario
+from quadlink.config.scenario import Scenario
+from quadlink.logs.tlog_writer import TlogWriter
+from quadlink.mavlink.link import Link
+from quadlink.model.formation import offsets_in_world
+from quadlink.model.mission import Join
+
 from ..control.gains import GainSet
 from ..control.leader import Limits
 from ..errors import FlightError
-from ..flightlog import TlogWriter
-from ..formation import offsets_in_world
 from ..mavlink import codec, mav
-from ..mavlink.connection import Link
 from ..mavlink.session import PX4, Session
-from ..mission import Join
 from . import preflight
 from .control import FollowerTick, Kinematics, OuterLoop, followers_step, joining
 from .failsafe import Bounds, Landing, divergence, landing_done, landing_targets, predicted, setpoint_problem

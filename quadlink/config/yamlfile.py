@@ -29,7 +29,7 @@ from typing import Any
 
 import yaml
 
-from .errors import QuadlinkError
+from quadlink.errors import QuadlinkError
 
 MAX_BYTES = 128 * 1024
 MAX_DEPTH = 16

@@ -18,7 +18,7 @@ Time: setpoints are clocked by the vehicle's ATTITUDE stream and every time is t
 ``time_boot_ms``, so the test runs the same at real time and on a faster simulator.
 
 The decisions (plan, height hold, the watch's verdict, the analysis) are pure functions in
-``quadlink.flight.steptest``; this module is the loop that does the IO and calls them.
+``quadlink.fly.steptest``; this module is the loop that does the IO and calls them.
 """
 
 from __future__ import annotations
@@ -39,11 +39,12 @@ from typing import Any
 
 import numpy as np
 
-from .. import frames
+from quadlink.logs.tlog_writer import TlogWriter
+from quadlink.mavlink.link import SOURCE_COMPONENT, SOURCE_SYSTEM, Link
+from quadlink.model import frames
+
 from ..errors import FlightError, QuadlinkError
-from ..flightlog import TlogWriter
 from ..mavlink import codec, mav
-from ..mavlink.connection import SOURCE_COMPONENT, SOURCE_SYSTEM, Link
 from ..mavlink.session import ARDUPILOT, PX4, Pending, Session
 from .preflight import GUID_OPTIONS_THRUST, not_ready
 from .steptest import (

@@ -11,7 +11,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from ..config import Scenario, VehicleConfig
+from quadlink.config.scenario import Scenario, VehicleConfig
+
 from ..control.constants import GRAVITY
 from ..control.gain_rule import PHASE_MARGIN_DEG, Derivation, VehicleResponse, assess, derive
 from ..control.gains import GainSet

@@ -130,7 +130,7 @@ class WorldRecord:
     hover_throttle: float  # its thrust profile: the normalized thrust that holds ...
     weight_n: float  # ... this weight [N]
     join_enu_m: Array = field(default_factory=lambda: np.zeros(3))  # its start error, taken away ...
-    join_s: float = 0.0  # ... over this long (quadlink.mission.Join), with its rate
+    join_s: float = 0.0  # ... over this long (quadlink.model.mission.Join), with its rate
     join_rate_enu_m_s: Array = field(default_factory=lambda: np.zeros(3))
     heading: tuple[float, float, float] | None = None  # the leader's (start, end or NaN, rate) [rad]
     frame_yaw_rad: float | None = None  # the slots' frame; None: the leader's measured yaw (older logs)

@@ -1,4 +1,4 @@
-"""The mission planned from where the vehicles are at its start (``quadlink.mission``): the
+"""The mission planned from where the vehicles are at its start (``quadlink.model.mission``): the
 leader's reference turned to its heading, and every vehicle's join path."""
 
 from __future__ import annotations
@@ -9,9 +9,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from ..config import Scenario
+from quadlink.config.scenario import Scenario
+from quadlink.model.mission import Heading, Join, MissionReference, plan_join
+
 from ..control.follower import formation_error
-from ..mission import Heading, Join, MissionReference, plan_join
 from .control import Kinematics
 
 Array = NDArray[np.float64]

@@ -22,7 +22,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..config import Scenario
+from quadlink.config.scenario import Scenario
+
 from ..control.inverter import TILT_LIMITED
 
 Array = NDArray[np.float64]

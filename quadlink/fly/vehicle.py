@@ -10,7 +10,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from ..config import VehicleConfig
+from quadlink.config.scenario import VehicleConfig
+
 from ..control.gain_rule import ResponseModel
 from ..mavlink.codec import ThrustProfile
 from ..mavlink.session import Session

@@ -15,12 +15,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from quadlink.model.frames import rot_of_euler
+from quadlink.model.mission import Join
+
 from ..control.constants import GRAVITY
 from ..control.follower import FollowerIsmc, follower_ismc_outer, formation_error
 from ..control.gains import GainSet
 from ..control.leader import LeaderRise, Limits
-from ..frames import rot_of_euler
-from ..mission import Join
 
 Array = NDArray[np.float64]
 

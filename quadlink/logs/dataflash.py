@@ -2,7 +2,7 @@
 
 pymavlink's DFReader indexes the file and reads its FMT layouts; the Copter 4.x messages a
 flight review needs are decoded from that index with numpy, a whole type at once, and turned
-into quadlink's frames with ``quadlink.frames`` only:
+into quadlink's frames with ``quadlink.model.frames`` only:
 
 - ``XKF1`` of the primary core (C = 0): PN, PE, PD, VN, VE, VD, NED from the EKF origin; else
   ``NKF1`` (EKF2); else ``POS`` placed around the origin, with no velocity;
@@ -31,10 +31,20 @@ import numpy as np
 from numpy.typing import NDArray
 from pymavlink import DFReader
 
-from .. import frames
+from quadlink.logs.flightlog import (
+    Attitudes,
+    FlightLog,
+    Geodetics,
+    Kinematic,
+    Setpoints,
+    Text,
+    VehicleLog,
+    one_vehicle,
+)
+from quadlink.mavlink import modes
+from quadlink.model import frames
+
 from ..errors import QuadlinkError
-from ..flightdata import Attitudes, FlightLog, Geodetics, Kinematic, Setpoints, Text, VehicleLog, one_vehicle
-from . import modes
 
 Array = NDArray[np.float64]
 

@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from .config import Scenario
-from .errors import QuadlinkError
+from quadlink.config.scenario import Scenario
+from quadlink.errors import QuadlinkError
 
 READY_TIMEOUT_S = 180.0  # the first run on a machine compiles the plant's kernels
 

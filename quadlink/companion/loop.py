@@ -9,7 +9,7 @@ SET_ACTUATOR_CONTROL_TARGET (group 0): roll, pitch, yaw torque normalized in FRD
 thrust 0..1.
 
 Frames: the law works on ZYX Euler angles in world ENU / body FLU and gives torque [N m] in
-FLU (``quadlink.control.attitude``); ``quadlink.frames`` turns it into FRD at the wire.
+FLU (``quadlink.control.attitude``); ``quadlink.model.frames`` turns it into FRD at the wire.
 
 Physics first (DESIGN.md s6): sampled at dt, the law's rate feedback multiplies the rate
 error by 1 - (Ks + 1) dt / J each tick, and the paper's gains need >= 1 kHz. The companion
@@ -38,14 +38,14 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from . import frames
-from .control.attitude import AttitudeRise, sampled_gain_ratio
-from .control.gains import PAPER
-from .control.rise import RiseGains
-from .errors import FlightError, QuadlinkError
-from .mavlink import proxy as mp
-from .mavlink.codec import Attitude
-from .mavlink.connection import command_name, result_name
+from quadlink.control.attitude import AttitudeRise, sampled_gain_ratio
+from quadlink.control.gains import PAPER
+from quadlink.control.rise import RiseGains
+from quadlink.errors import FlightError, QuadlinkError
+from quadlink.mavlink import proxy as mp
+from quadlink.mavlink.codec import Attitude
+from quadlink.mavlink.link import command_name, result_name
+from quadlink.model import frames
 
 Array = NDArray[np.float64]
 Log = Callable[[str], None]

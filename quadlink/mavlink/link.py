@@ -15,9 +15,10 @@ from typing import Any
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from quadlink.config.flight import url_problem as check_url
+from quadlink.logs.tlog_writer import TlogWriter
+
 from ..errors import QuadlinkError
-from ..flightconfig import url_problem as check_url
-from ..flightlog import TlogWriter
 from . import signing
 
 SOURCE_SYSTEM = 255  # a ground station's system id, as QGroundControl and MAVSDK use
@@ -247,6 +248,18 @@ def _open(url: str, timeout_s: float) -> Any:
             if not url.startswith("tcp:") or time.monotonic() > deadline:
                 raise QuadlinkError(f"{url}: cannot open the link: {exc.strerror or exc}") from None
             time.sleep(0.2)
+
+
+def open_raw(url: str, source_system: int) -> Any:
+    """A pymavlink connection to write packets onto as they are (playback): one attempt, a
+    one-line error."""
+    kw: dict[str, Any] = {"source_system": source_system, "dialect": "ardupilotmega"}
+    if url.startswith("tcp:"):
+        kw["retries"] = 0  # one attempt, an error line, rather than pymavlink's retry prints
+    try:
+        return mavutil.mavlink_connection(url, **kw)
+    except (OSError, ValueError) as exc:  # ValueError: a host or port pymavlink cannot parse
+        raise QuadlinkError(f"{url}: cannot open the link: {getattr(exc, 'strerror', None) or exc}") from None
 
 
 def result_name(result: int) -> str:

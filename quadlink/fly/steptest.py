@@ -1,7 +1,7 @@
 """The step test of ``quadlink characterize`` as pure decisions (DESIGN.md s6): its options,
 its plan, the thrust that holds the height, the safety watch's verdict, and the analysis of
 the record into the reference table and an FOPDT model. No I/O and no clock: the test's
-IO loop (``quadlink.flight.characterize``) calls these, and tests call them without sockets.
+IO loop (``quadlink.fly.characterize``) calls these, and tests call them without sockets.
 
 Angles are ENU/FLU Euler roll and pitch [rad]; times are the vehicle's clock [s].
 """

@@ -15,8 +15,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from .. import frames
-from ..flightdata import (
+from quadlink.logs.flightlog import (
     Attitudes,
     FlightLog,
     Geodetics,
@@ -28,9 +27,11 @@ from ..flightdata import (
     VehicleLog,
     WorldRecord,
 )
-from . import modes
-from .codec import SIGNALS_NAME, WORLD_FIELDS, WORLD_NAME, join_float64
-from .connection import SOURCE_COMPONENT, SOURCE_SYSTEM
+from quadlink.mavlink import modes
+from quadlink.mavlink.codec import SIGNALS_NAME, WORLD_FIELDS, WORLD_NAME, join_float64
+from quadlink.mavlink.link import SOURCE_COMPONENT, SOURCE_SYSTEM
+from quadlink.model import frames
+
 from .tlog import Columns, Tlog, read_tlog
 
 Array = NDArray[np.float64]

@@ -10,15 +10,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..config import Scenario
+from quadlink.config.scenario import Scenario
+from quadlink.model.frames import geodetic_to_enu
+from quadlink.model.mission import travel_time
+from quadlink.model.trajectory import Trajectory
+
 from ..control.constants import GRAVITY
 from ..errors import FlightError
-from ..frames import geodetic_to_enu
 from ..mavlink import mav, signing
 from ..mavlink.codec import ThrustProfile
 from ..mavlink.session import ARDUPILOT, PX4, Pending, Session
-from ..mission import travel_time
-from ..trajectory import Trajectory
 from .io import FlightIO
 from .vehicle import FlightVehicle
 

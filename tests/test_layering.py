@@ -78,29 +78,110 @@ def test_the_plant_imports_only_numpy_and_the_control_kernels() -> None:
         assert not bad, f"{mod} imports {bad}"
 
 
-def test_bottom_layer_imports_nothing_above_it() -> None:
-    bottom = (
-        "quadlink/control",
-        "quadlink/plant",
-        "quadlink/model/formation.py",
-        "quadlink/model/trajectory.py",
-    )
-    upper = (
-        "quadlink.sim",
-        "quadlink.cli",
-        "quadlink.config.scenario",
-        "quadlink.report.paper_figures",
-        "quadlink.report.metrics",
-    )
-    for mod, names in _modules("quadlink").items():
-        if mod.startswith(bottom):
-            assert not [n for n in names if n.startswith(upper)], mod
+# DESIGN.md s2, bottom to top: a package imports only packages of lower layers (and itself).
+# Packages in one layer do not import each other.
+LAYERS: list[tuple[str, ...]] = [
+    ("errors",),
+    ("control",),  # the laws: numpy only
+    ("plant", "model"),  # the paper's quadrotor; frames, references, formation, mission joins
+    ("mavlink",),  # links, codec, modes, session, proxy
+    ("logs",),  # the log model, tlog writer and reader, ULog, dataflash
+    ("config",),  # schema and loading
+    ("report",),  # metrics, figures, html, progress
+    ("companion", "fly", "sim"),  # the attitude loop beside a vehicle; quadlink fly; quadlink sim
+    ("replay",),  # rebuilds a flight with fly's own record and laws
+    ("cli",),  # the composition root
+    ("__main__",),
+]
 
 
-def test_only_the_mavlink_package_touches_pymavlink() -> None:
+def _package(mod: str) -> str | None:
+    """quadlink/fly/run.py -> fly; quadlink/cli.py -> cli; a name quadlink.fly.run -> fly."""
+    parts = mod.removesuffix(".py").replace("/", ".").split(".")
+    return parts[1] if parts[0] == "quadlink" and len(parts) > 1 else None
+
+
+def test_the_layers_are_known() -> None:
+    known = {p for layer in LAYERS for p in layer}
+    found = {_package(m) for m in _modules("quadlink")} - {"__init__"}
+    assert found == known, f"packages not in LAYERS: {found - known}; gone: {known - found}"
+
+
+def test_nothing_imports_its_own_layer_or_above() -> None:
+    level = {p: i for i, layer in enumerate(LAYERS) for p in layer}
     for mod, names in _modules("quadlink").items():
-        if any(n.startswith("pymavlink") for n in names):
-            assert mod.startswith(("quadlink/mavlink/", "quadlink/logs/")), f"{mod} imports pymavlink"
+        mine = _package(mod)
+        if mine == "__init__":
+            continue
+        assert mine is not None
+        for n in names:
+            theirs = _package(n)
+            if theirs is None or theirs == mine or theirs not in level:
+                continue
+            assert level[theirs] < level[mine], (
+                f"{mod} imports {n}: {theirs} is not below {mine} (DESIGN.md s2)"
+            )
+
+
+def _module_graph() -> dict[str, set[str]]:
+    """Module -> the project modules it imports (a from-import of a submodule counts)."""
+    mods: dict[str, set[str]] = {}
+    files = [*(ROOT / "quadlink").rglob("*.py"), *(ROOT / "sitl_mock").rglob("*.py")]
+    names = {".".join(f.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__") for f in files}
+    for f in files:
+        me = ".".join(f.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__")
+        pkg = me if f.name == "__init__.py" else me.rpartition(".")[0]
+        tree = ast.parse(f.read_text())
+        out: set[str] = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                out.update(a.name for a in node.names if a.name in names)
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    up = pkg.split(".")[: len(pkg.split(".")) - node.level + 1]
+                    base = ".".join([*up, node.module] if node.module else up)
+                for a in node.names:
+                    sub = f"{base}.{a.name}"
+                    out.add(sub if sub in names else base)
+        mods[me] = {m for m in out if m in names and m != me}
+    return mods
+
+
+def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import cycle, or None (iterative depth-first search)."""
+    state: dict[str, int] = {}  # 1 on the path, 2 done
+    for root in sorted(graph):
+        if state.get(root):
+            continue
+        path, stack = [root], [iter(sorted(graph[root]))]
+        state[root] = 1
+        while stack:
+            nxt = next(stack[-1], None)
+            if nxt is None:
+                state[path.pop()] = 2
+                stack.pop()
+            elif state.get(nxt) == 1:
+                return [*path[path.index(nxt) :], nxt]
+            elif not state.get(nxt):
+                state[nxt] = 1
+                path.append(nxt)
+                stack.append(iter(sorted(graph.get(nxt, ()))))
+    return None
+
+
+def test_no_import_cycles() -> None:
+    cycle = _cycle(_module_graph())
+    assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
+    # and the search does find one
+    assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+
+
+def test_only_the_mavlink_facing_packages_touch_pymavlink() -> None:
+    facing = ("quadlink/mavlink/", "quadlink/logs/", "sitl_mock/")
+    for mod, names in {**_modules("quadlink"), **_modules("sitl_mock")}.items():
+        if any(n.startswith(("pymavlink", "pyulog")) for n in names):
+            assert mod.startswith(facing), f"{mod} imports pymavlink"
 
 
 def test_frames_change_only_in_quadlink_frames() -> None:

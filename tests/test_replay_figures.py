@@ -8,9 +8,9 @@ import matplotlib.image as mpimg
 import numpy as np
 import pytest
 
-from quadlink.replay.result import Replay, VehicleTrack, WhatIfVehicle
 from quadlink.report import replay_figures as figures
 from quadlink.report.html import write_index
+from quadlink.report.replay_result import Replay, VehicleTrack, WhatIfVehicle
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 ALL = {"trajectory_3d.png", "position.png", "errors.png", "attitude.png", "thrust.png", "modes.png"}

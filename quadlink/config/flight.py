@@ -26,25 +26,10 @@ from pathlib import Path
 
 from quadlink.config.node import Node, show
 from quadlink.errors import QuadlinkError
+from quadlink.mavlink.urls import url_problem as url_problem  # the link's own check
 
 MAX_STREAM_HZ = 250.0  # the fastest telemetry PX4, ArduPilot and sitl_mock stream on request
 MAX_WAIT_S = 3600.0  # any timeout or hold: longer is a typo, and a wait that long looks like a hang
-
-
-_PREFIXES = ("udpin:", "udpout:", "udp:", "tcp:", "tcpin:", "serial:")
-
-
-def url_problem(url: str) -> str | None:
-    """What is wrong with a link URL, or None (used by the config checker)."""
-    if url.startswith("/dev/") or url.startswith("COM"):
-        return None
-    if not url.startswith(_PREFIXES):
-        return "expected udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device"
-    rest = url.split(":", 1)[1]
-    host, _, port = rest.rpartition(":")
-    if not host or not port.isdigit() or not 0 < int(port) < 65536:
-        return "expected HOST:PORT after the scheme, with a port 1-65535"
-    return None
 
 
 @dataclass(frozen=True)

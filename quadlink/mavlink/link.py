@@ -10,16 +10,14 @@ import contextlib
 import socket
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from quadlink.config.flight import url_problem as check_url
-from quadlink.logs.tlog_writer import TlogWriter
-
 from ..errors import QuadlinkError
 from . import signing
+from .urls import url_problem as check_url
 
 SOURCE_SYSTEM = 255  # a ground station's system id, as QGroundControl and MAVSDK use
 SOURCE_COMPONENT = 191  # MAV_COMP_ID_ONBOARD_COMPUTER: an offboard controller
@@ -54,13 +52,19 @@ class _Signing(mav.MAVLinkSigning):  # type: ignore[misc]
             self.state.sent(value - 1)
 
 
+class Recorder(Protocol):
+    """Where a link records every packet it sends and takes (logs.tlog_writer.TlogWriter)."""
+
+    def write(self, packet: bytes) -> None: ...
+
+
 class Link:
     """A pymavlink connection, drained without blocking, recorded in a ``TlogWriter``."""
 
     def __init__(
         self,
         url: str,
-        tlog: TlogWriter | None = None,
+        tlog: Recorder | None = None,
         *,
         connect_timeout_s: float = 5.0,
         signing_key: bytes | None = None,

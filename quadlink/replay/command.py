@@ -17,12 +17,12 @@ from quadlink.fly.record import follower_errors, leader_errors
 from quadlink.logs.flightlog import FlightLog
 from quadlink.report.jsonfile import write_json
 from quadlink.report.metrics import format_table, summary_rows
+from quadlink.report.replay_result import Replay, VehicleTrack
 
 from ..errors import QuadlinkError
 from . import measure, whatif
 from .load import read_logs
 from .rebuild import Flight, Member, rebuild
-from .result import Replay, VehicleTrack
 
 Log = Callable[[str], None]
 MAX_TEXT_LINES = 20  # warnings printed on the console

@@ -33,13 +33,13 @@ from quadlink.fly.control import (
     joining,
 )
 from quadlink.model import frames
+from quadlink.report.replay_result import WhatIfVehicle
 
 from ..control.constants import GRAVITY
 from ..control.gains import GainSet
 from ..control.leader import Limits
 from ..mavlink.codec import SIGNAL_FIELDS, ThrustProfile
 from .rebuild import Flight, Member, accepted
-from .result import WhatIfVehicle
 
 Array = NDArray[np.float64]
 _SIG = {name: k for k, name in enumerate(SIGNAL_FIELDS)}

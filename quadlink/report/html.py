@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from urllib.parse import quote
 
-from quadlink.replay.result import Replay
+from quadlink.report.replay_result import Replay
 
 CAPTIONS = {
     "trajectory_3d": "World ENU track of every vehicle; the leader bold, o at the start, s at the end.",

@@ -19,7 +19,7 @@ import numpy as np
 from matplotlib.lines import Line2D
 from numpy.typing import NDArray
 
-from quadlink.replay.result import Array, Replay, VehicleTrack, WhatIfVehicle
+from quadlink.report.replay_result import Array, Replay, VehicleTrack, WhatIfVehicle
 
 MAX_POINTS = 5000  # per drawn line: a 30-min log at 50 Hz has 90k samples per vehicle
 AXIS = ("x", "y", "z")

@@ -81,6 +81,4 @@ def offsets_in_world(offset: Array, leader_yaw: Array | float) -> Array:
 def slot_positions(formation: Formation, leader_pos: Array, leader_yaw: float, t: float = 0.0) -> Array:
     """World positions (count, 3) of the formation's slots: Eq. (66) at t = 0."""
     d, _ = formation.offsets(np.array([t]))
-    c, s = np.cos(leader_yaw), np.sin(leader_yaw)
-    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return np.asarray(leader_pos, dtype=np.float64) + d[0] @ rot.T
+    return np.asarray(leader_pos, dtype=np.float64) + offsets_in_world(d[0], leader_yaw)

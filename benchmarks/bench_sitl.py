@@ -14,8 +14,9 @@ import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from sitl_mock.config import FleetConfig
+from sitl_mock.fleet import Fleet
 from sitl_mock.harness import free_base_port
-from sitl_mock.server import Fleet, FleetConfig
 
 ATTITUDE = "autopilot"
 

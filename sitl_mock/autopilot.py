@@ -2,7 +2,7 @@
 
 It decides, from commands and setpoint streams, what the vehicle's control mode is
 (``sitl_mock.vehicle``: IDLE, ATTITUDE, TORQUE, POSITION, CLIMB_RATE) and what it tracks. It
-knows nothing of sockets: the server hands it decoded messages and simulated time.
+knows nothing of sockets: the fleet hands it decoded messages and simulated time.
 
 Behaviour copied from the real autopilots (DESIGN.md s5, s8):
 - PX4 refuses OFFBOARD unless setpoints have been streaming (> 2 Hz for > 1 s); when they

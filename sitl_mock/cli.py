@@ -122,8 +122,8 @@ def _signing_key(args: argparse.Namespace) -> bytes | None:
 
 
 def config_from_args(args: argparse.Namespace) -> Any:
+    from .config import FleetConfig
     from .scenario import load
-    from .server import FleetConfig
 
     kw: dict[str, Any] = {}
     if args.scenario:
@@ -214,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         cfg = config_from_args(args)
-        from .server import Fleet
+        from .fleet import Fleet
 
         fleet = Fleet(cfg)
     except QuadlinkError as exc:

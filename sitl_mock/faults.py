@@ -90,7 +90,7 @@ class Faults:
 
     @property
     def tampers(self) -> bool:
-        """Any fault of what the vehicle says (the server's work)."""
+        """Any fault of what the vehicle says (the telemetry's work)."""
         return any(bool(getattr(self, k)) for k in VEHICLE_KEYS if k not in ("spike_m",))
 
     def cut_at(self, t: float) -> bool:

@@ -7,7 +7,8 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-from .server import Fleet, FleetConfig
+from .config import FleetConfig
+from .fleet import Fleet
 
 
 def _free(kind: int, port: int, host: str) -> bool:

@@ -35,7 +35,7 @@ from quadlink.errors import QuadlinkError
 from . import frames
 
 if TYPE_CHECKING:
-    from .server import Fleet
+    from .fleet import Fleet
 
 LOG_HZ = 50.0  # state records per second
 STATUS_PERIOD_S = 1.0  # PX4's vehicle_status is also logged this often without a change

@@ -4,7 +4,7 @@ Measured on real SITL (DESIGN.md s8): ArduPilot sends no LOCAL_POSITION_NED, GLO
 or HOME_POSITION until its EKF has an origin, 35-40 s after boot, and EKF_STATUS_REPORT all
 along; PX4 SIH streams LOCAL_POSITION_NED (and GLOBAL_POSITION_INT) from about 1 s, before its
 estimate is valid, HOME_POSITION from about 3 s and sets its SYS_STATUS pre-arm bit at about 5 s.
-Both refuse to arm until then. Pure decisions on simulated time; the server asks them.
+Both refuse to arm until then. Pure decisions on simulated time; the fleet asks them.
 """
 
 from __future__ import annotations

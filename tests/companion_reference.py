@@ -36,8 +36,9 @@ def _setpoint(Setpoint: Any, t: float, k: int) -> Any:
 def fly(case: dict[str, Any], extra: dict[str, Any]) -> list[list[str]]:
     """Snapshots of a case; ``extra`` holds the FleetConfig keys the code under test needs."""
     from sitl_mock.autopilot import Setpoint
+    from sitl_mock.config import FleetConfig
+    from sitl_mock.fleet import Fleet
     from sitl_mock.harness import free_base_port
-    from sitl_mock.server import Fleet, FleetConfig
 
     personality = case["personality"]
     cfg = FleetConfig(

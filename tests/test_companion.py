@@ -44,8 +44,8 @@ from quadlink.errors import QuadlinkError
 from quadlink.mavlink.proxy import attitude_setpoint_of
 from quadlink.plant.disturbances import Loads
 from quadlink.plant.dynamics import GRAVITY, Airframe, plant_params
+from sitl_mock.config import FleetConfig
 from sitl_mock.harness import free_base_port, running_fleet
-from sitl_mock.server import FleetConfig
 from sitl_mock.vehicle import TORQUE, CompanionGains, PositionGains, advance, new_state
 
 J = np.array(DEFAULT_INERTIA)

@@ -12,8 +12,8 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from quadlink import cli
+from sitl_mock.config import FleetConfig
 from sitl_mock.harness import free_base_port, running_fleet
-from sitl_mock.server import FleetConfig
 from tests.flyhelp import fly, formation_config
 
 KEY = bytes(range(32))

@@ -30,8 +30,8 @@ from sitl_client import Client
 from quadlink import frames
 from quadlink.mavlink import codec
 from sitl_mock import geodesy
+from sitl_mock.config import FleetConfig
 from sitl_mock.harness import free_base_port, running_fleet
-from sitl_mock.server import FleetConfig
 
 HOME = (47.397742, 8.545594, 488.0)
 ORIGINS = [HOME, (0.0, 0.0, 0.0), (45.0, 10.0, 100.0), (80.0, -150.0, 20.0)]

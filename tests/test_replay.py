@@ -275,8 +275,8 @@ def test_a_log_pymavlink_wrote_while_a_plain_client_flew(tmp_path: Path) -> None
 
     from quadlink.replay.load import read_logs
     from quadlink.replay.rebuild import rebuild
+    from sitl_mock.config import FleetConfig
     from sitl_mock.harness import free_base_port, running_fleet
-    from sitl_mock.server import FleetConfig
 
     path = tmp_path / "script.tlog"
     base = free_base_port(1, "ardupilot")

@@ -15,8 +15,9 @@ from sitl_client import Client
 
 from quadlink.mavlink import signing
 from quadlink.mavlink.connection import Link
+from sitl_mock.config import FleetConfig
+from sitl_mock.fleet import Fleet
 from sitl_mock.harness import free_base_port, running_fleet
-from sitl_mock.server import Fleet, FleetConfig
 
 KEY = bytes(range(32))
 OTHER = bytes(32)

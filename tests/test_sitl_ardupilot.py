@@ -5,8 +5,8 @@ from collections.abc import Iterator
 import pytest
 from sitl_client import Client, quat_ned
 
+from sitl_mock.config import FleetConfig
 from sitl_mock.harness import free_base_port, running_fleet
-from sitl_mock.server import FleetConfig
 
 GUIDED, LAND = 4, 9
 LEVEL = quat_ned(0, 0, 0)

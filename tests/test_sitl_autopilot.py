@@ -25,8 +25,9 @@ from steptest import StepResponse, step_response
 
 from sitl_mock.autopilot import Setpoint
 from sitl_mock.cli import build_parser, config_from_args
+from sitl_mock.config import FleetConfig
+from sitl_mock.fleet import Fleet
 from sitl_mock.harness import free_base_port, running_fleet
-from sitl_mock.server import Fleet, FleetConfig
 
 REFERENCE = Path(__file__).parent / "data" / "companion_reference.json"
 STEP = math.radians(10.0)

@@ -9,9 +9,9 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from sitl_client import Client
 
+from sitl_mock.config import FleetConfig
 from sitl_mock.faults import Faults, FaultSpecError, FaultyPipe, parse_spec
 from sitl_mock.harness import free_base_port, running_fleet
-from sitl_mock.server import FleetConfig
 
 KEY = bytes(range(32))
 

@@ -11,8 +11,8 @@ from mavsdk.plugins.offboard import Attitude, Offboard
 from mavsdk.plugins.telemetry import Telemetry
 from sitl_client import Client
 
+from sitl_mock.config import FleetConfig
 from sitl_mock.harness import free_base_port, running_fleet
-from sitl_mock.server import FleetConfig
 
 
 def _until(cond: Callable[[], bool], timeout: float, what: str) -> None:

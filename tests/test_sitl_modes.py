@@ -13,8 +13,9 @@ from sitl_client import Client, quat_ned
 
 from quadlink.errors import QuadlinkError
 from sitl_mock import scenario
+from sitl_mock.config import FleetConfig
+from sitl_mock.fleet import Fleet
 from sitl_mock.harness import free_base_port, running_fleet
-from sitl_mock.server import Fleet, FleetConfig
 
 
 def _px4(**kw: object):

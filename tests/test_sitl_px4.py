@@ -7,8 +7,8 @@ from collections.abc import Iterator
 import pytest
 from sitl_client import PX4_LOITER, PX4_OFFBOARD, Client, quat_ned
 
+from sitl_mock.config import FleetConfig
 from sitl_mock.harness import free_base_port, running_fleet
-from sitl_mock.server import FleetConfig
 
 HOVER = 0.5  # MPC_THR_HOVER
 

@@ -17,9 +17,10 @@ from pymavlink import mavutil
 from sitl_client import Client
 
 from sitl_mock.cli import build_parser, config_from_args
+from sitl_mock.config import FleetConfig
+from sitl_mock.fleet import Fleet
 from sitl_mock.harness import free_base_port, running_fleet
 from sitl_mock.readiness import EKF_ALL_GOOD
-from sitl_mock.server import Fleet, FleetConfig
 
 mav = mavutil.mavlink
 PREARM = mav.MAV_SYS_STATUS_PREARM_CHECK

@@ -14,8 +14,9 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from sitl_client import Client, quat_ned
 
+from sitl_mock.config import FleetConfig
+from sitl_mock.fleet import Fleet
 from sitl_mock.harness import free_base_port, running_fleet
-from sitl_mock.server import Fleet, FleetConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -16,9 +16,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 from quadlink.control._clock import MAX_STEP_S, Clock
 from quadlink.control.ismc import Ismc, IsmcGains
 from quadlink.control.rise import Rise, RiseGains
+from sitl_mock.config import FleetConfig
 from sitl_mock.faults import CLOCK_JUMP_MS, REBOOT_S, Faults, FaultSpecError, parse_spec
+from sitl_mock.fleet import Fleet
 from sitl_mock.harness import free_base_port
-from sitl_mock.server import Fleet, FleetConfig
 
 
 def _fly(spec: str, seconds: float, arm: bool = True) -> list[tuple[float, Any]]:

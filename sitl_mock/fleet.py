@@ -4,7 +4,8 @@
 ``autopilot.Autopilot`` and one ``vehiclelink.VehicleLink`` (codec, ports, fault pipes) per
 vehicle, and the tick (``Fleet.tick``): inputs, autopilots, physics, the onboard logs, telemetry.
 Its parts, one job each: ``clock`` (pacing, lockstep), ``commands`` (messages in), ``targets``
-(autopilot -> physics), ``telemetry`` (messages out, the state as reported).
+(autopilot -> physics), ``telemetry`` (messages out, the state as reported, the snapshots the
+onboard logs read).
 """
 
 from __future__ import annotations
@@ -27,11 +28,11 @@ from .clock import FleetClock
 from .commands import FleetCommands
 from .config import ATTITUDE_PATHS, FleetConfig
 from .faults import REBOOT_S
-from .onboardlog import OnboardLogs
+from .onboardlog.recorder import OnboardLogs
 from .readiness import Readiness
+from .snapshot import Kinematics
 from .streams import MSG_IDS
 from .targets import FleetTargets
-from .telemetry import Kinematics
 from .vehicle import (
     COMPANION_PD,
     COMPANION_RISE,
@@ -57,7 +58,7 @@ class Fleet(FleetClock, FleetCommands, FleetTargets):
         advance_path(0.0, 0, self.h, s, self.companion, self.pos_gains, self.plant, self.loads, path)
         if cfg.onboard_log is not None:
             try:
-                self.onboard = OnboardLogs(cfg.onboard_log, self)
+                self.onboard = OnboardLogs(cfg.onboard_log, cfg.tick_hz, self.snapshot(state=False))
             except QuadlinkError:
                 self.close()  # release the ports
                 raise
@@ -233,7 +234,7 @@ class Fleet(FleetClock, FleetCommands, FleetTargets):
             # the onboard log): the noise sequence does not depend on who asks.
             self._noise = self.rng.normal(0.0, 1.0, size=(len(self.autopilots), 5))
         if self.onboard is not None:  # before the telemetry, which clears the status texts
-            self.onboard.tick(self)
+            self.onboard.tick(self.snapshot(state=self.onboard.samples(self.ticks)))
         self._send_telemetry()
 
     def _loads_now(self) -> tuple[Loads, float]:

@@ -1,7 +1,7 @@
 """What the vehicles send: each telemetry stream encoded on its schedule, the status texts,
 the impostors the faults add (a second talker, a forged heartbeat, faked position reports),
 and the per-tick kinematics as the estimator reports them (``_kinematics``, the one place the
-reported state is made: telemetry, requested messages and the onboard logs all read it).
+reported state is made: telemetry, requested messages and the fleet's snapshots all read it).
 
 ``FleetTelemetry`` is a part of ``fleet.Fleet``: the names annotated below are the fleet's
 state it reads.
@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import math
 import struct
-from typing import NamedTuple
+from functools import cached_property
+from types import MappingProxyType
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mav
@@ -24,6 +25,7 @@ from .faults import CLOCK_JUMP_MS
 from .geodesy import wire_position
 from .motors import throttle_for
 from .readiness import Readiness
+from .snapshot import FleetSnapshot, Kinematics, Reported, VehicleSnapshot
 from .vehicle import FleetState
 from .vehiclelink import VehicleLink
 
@@ -337,20 +339,46 @@ class FleetTelemetry:
         """(lat 1e7 deg, lon 1e7 deg, alt m) of a world-ENU point, on WGS-84 (sitl_mock.geodesy)."""
         return wire_position(pos_enu, (self.cfg.home_lat_deg, self.cfg.home_lon_deg, self.cfg.home_alt_m))
 
+    @cached_property
+    def homes(self) -> tuple[tuple[int, int, float], ...]:
+        """Each vehicle's home, its local origin (where it spawned), on the globe."""
+        return tuple(self.geodetic(self.spawn[i]) for i in range(len(self.spawn)))
+
+    # ------------------------------------------------------------------ snapshots
+    def snapshot(self, state: bool) -> FleetSnapshot:
+        """This tick as the vehicles report it, frozen (``sitl_mock.snapshot``); ``state``:
+        with each vehicle's reported state (``Reported``)."""
+        return FleetSnapshot(
+            self.t, self.ticks, tuple(self._vehicle_snapshot(i, state) for i in range(len(self.autopilots)))
+        )
+
+    def _vehicle_snapshot(self, i: int, state: bool) -> VehicleSnapshot:
+        ap = self.autopilots[i]
+        reported = None
+        if state:
+            k = self._kinematics(i)
+            reported = Reported(
+                kinematics=k,
+                sp_eta=tuple(float(c) for c in self.state.sp_eta[i]),  # type: ignore[arg-type]
+                throttle=self.throttle_setpoint(i),
+                geodetic=self.geodetic(np.array(k.pos_enu)),
+            )
+        return VehicleSnapshot(
+            sysid=i + 1,
+            personality=ap.personality.name,
+            int_params=ap.personality.int_params,
+            params=MappingProxyType(dict(ap.params)),
+            armed=ap.armed,
+            mode=ap.mode,
+            custom_mode=ap.custom_mode,
+            failsafe=ap.failsafe,
+            texts=tuple(ap.statustext),
+            home=self.homes[i],
+            reported=reported,
+        )
+
 
 def _clamp(value: float, bits: int) -> int:
     """A rounded value that fits a signed field of ``bits`` + 1 bits."""
     limit = (1 << bits) - 1
     return int(max(-limit, min(limit, round(value)))) if math.isfinite(value) else 0
-
-
-class Kinematics(NamedTuple):
-    """What the vehicle's estimator reports, in MAVLink's frames (NED from its local origin,
-    body FRD), noise and estimator delay included: what its telemetry says this tick."""
-
-    pos_ned: tuple[float, float, float]
-    vel_ned: tuple[float, float, float]
-    euler: tuple[float, float, float]
-    rates_frd: tuple[float, float, float]
-    quat: tuple[float, float, float, float]
-    pos_enu: tuple[float, float, float]

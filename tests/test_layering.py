@@ -119,3 +119,21 @@ def test_frames_change_only_in_quadlink_frames() -> None:
         "np.diag([1.0, -1.0, -1.0])",
     ]
     assert all(idiom.search(b) for idiom, b in zip(idioms, bad, strict=True))
+
+
+def test_onboard_logs_read_snapshots_not_the_fleet() -> None:
+    """The onboard logs take the fleet's per-tick snapshots (sitl_mock.snapshot) and reach
+    nothing else of the fleet: no cycle between the fleet and its logs."""
+    allowed = ("sitl_mock.onboardlog", "sitl_mock.snapshot", "sitl_mock.frames")
+    for path in (ROOT / "sitl_mock" / "onboardlog").rglob("*.py"):
+        pkg = ".".join(path.relative_to(ROOT).with_suffix("").parts[:-1]).split(".")
+        names: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names.update(a.name for a in node.names)
+            elif isinstance(node, ast.ImportFrom):
+                base = pkg[: len(pkg) - node.level + 1] if node.level else []
+                module = [*base, *(node.module.split(".") if node.module else [])]
+                names.update(".".join([*module, a.name]) for a in node.names)  # the module or a name in it
+        bad = [n for n in names if n.startswith("sitl_mock") and not n.startswith(allowed)]
+        assert not bad, f"{path.relative_to(ROOT)} imports {bad}"

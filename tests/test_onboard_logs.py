@@ -27,7 +27,8 @@ from quadlink.errors import QuadlinkError
 from quadlink.flightdata import VehicleLog
 from quadlink.mavlink.dataflash import read_dataflash
 from quadlink.replay.ulog import read_ulog
-from sitl_mock.onboardlog import PX4_TOPICS, ULogWriter
+from sitl_mock.onboardlog.px4 import PX4_TOPICS
+from sitl_mock.onboardlog.ulog import ULogWriter
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEEDUP = 4.0

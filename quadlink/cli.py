@@ -198,7 +198,7 @@ def _run_fly(args: argparse.Namespace) -> int:
             urls = fleet.urls
         hover = None
         if fleet is not None and scenario.flight.sim is not None:
-            from sitl_mock.autopilot import true_hover
+            from sitl_mock.personalities import true_hover
 
             hover = true_hover(scenario.flight.sim.personality, scenario.attitude.loop)
         flight = Flight(

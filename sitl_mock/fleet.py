@@ -23,12 +23,13 @@ from quadlink.plant.disturbances import Loads
 from quadlink.plant.dynamics import GRAVITY, plant_params
 
 from .attitude import PATH_ARDUPILOT, PATH_COMPANION, PATH_PX4, new_path, nominal_thrust_ratio
-from .autopilot import PERSONALITIES, Autopilot, Personality
+from .autopilot import Autopilot
 from .clock import FleetClock
 from .commands import FleetCommands
 from .config import ATTITUDE_PATHS, FleetConfig
 from .faults import REBOOT_S
 from .onboardlog.recorder import OnboardLogs
+from .personalities import PERSONALITIES, Personality
 from .readiness import Readiness
 from .snapshot import Kinematics
 from .streams import MSG_IDS

@@ -27,7 +27,8 @@ from quadlink.logs.dataflash import read_dataflash
 from quadlink.logs.flightlog import VehicleLog
 from quadlink.logs.ulog import read_ulog
 from quadlink.model import frames
-from sitl_mock.onboardlog import PX4_TOPICS, ULogWriter
+from sitl_mock.onboardlog.px4 import PX4_TOPICS
+from sitl_mock.onboardlog.ulog import ULogWriter
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEEDUP = 4.0

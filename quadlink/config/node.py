@@ -1,12 +1,20 @@
-"""Reading YAML mappings with their file and key path, for the config readers: every
-problem is a ``QuadlinkError`` naming file, key path and what was expected."""
+"""The typed reader every config section is read with: a ``Node`` is one YAML mapping with its
+file and key path; its accessors check one key each, and every problem is one
+``QuadlinkError`` line naming file, key path and what was expected::
+
+    configs/x.yaml: flight.sim.speedup: expected a number > 0, got 'fast'
+
+A section reader takes a node, reads each of its keys with an accessor (``number``,
+``optional_number``, ``integer``, ``boolean``, ``choice``, ``string``, ``vector``, ``listing``,
+``child``, ``name_or_child``), checks what spans keys with ``fail``, and ends with ``finish``,
+which refuses any key it did not read (naming the ones it knows)."""
 
 from __future__ import annotations
 
 import math
 import re
 import reprlib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from quadlink.errors import QuadlinkError
@@ -70,11 +78,8 @@ class Node:
         minimum: float | None = None,
         maximum: float | None = None,
         positive: bool = False,
-        optional: bool = False,
     ) -> float:
         value = self.raw(name, default)
-        if value is None and optional:
-            return math.nan
         if value is None:
             self.fail(self.key(name), "required: expected a number")
         if isinstance(value, str) and _FLOAT_TEXT.match(value):
@@ -90,6 +95,19 @@ class Node:
             bound = f"<= {top:g}" if maximum is not None else f"of magnitude <= {MAGNITUDE:g}"
             self.fail(self.key(name), f"expected a number {bound}, got {show(value)}")
         return float(value)
+
+    def optional_number(
+        self,
+        name: str,
+        *,
+        minimum: float | None = None,
+        maximum: float | None = None,
+        positive: bool = False,
+    ) -> float | None:
+        """A number, or None when the key is absent or null."""
+        if self.raw(name) is None:
+            return None
+        return self.number(name, minimum=minimum, maximum=maximum, positive=positive)
 
     def integer(self, name: str, default: int, *, minimum: int = 0, maximum: int = 2**31 - 1) -> int:
         value = self.raw(name, default)
@@ -124,6 +142,47 @@ class Node:
     ) -> Vec3:
         value = self.raw(name, default)
         return vec3(value, self, self.key(name), positive=positive, minimum=minimum)
+
+    def name_or_child(
+        self, name: str, default: str | None, names: tuple[str, ...], expected: str
+    ) -> str | Node:
+        """A section given either by name (one of names) or as a mapping (its node)."""
+        value = self.raw(name, default)
+        if isinstance(value, str):
+            if value not in names:
+                self.fail(self.key(name), f"expected {expected}, got {show(value)}")
+            return value
+        return self.child(name)
+
+    def listing(
+        self, name: str, default: list[Any] | None, ok: Callable[[list[Any]], bool], expected: str
+    ) -> list[Any]:
+        """A list for which ok(list) holds."""
+        value = self.raw(name, default)
+        if not isinstance(value, list) or not ok(value):
+            self.fail(self.key(name), f"expected {expected}, got {show(value)}")
+        return value
+
+    def vectors(self, name: str, count: tuple[int, int], what: str) -> tuple[Vec3, ...]:
+        """A list of count[0] to count[1] 3-vectors (``what``: what they are, plural)."""
+        lo, hi = count
+        items = self.listing(
+            name, None, lambda v: lo <= len(v) <= hi, f"a list of {lo} to {hi} {what} [x, y, z]"
+        )
+        return tuple(vec3(p, self, f"{self.key(name)}[{i}]") for i, p in enumerate(items))
+
+    def entry(self, name: str, index: int, item: Any, expected: str) -> Node:
+        """The node of one mapping in the list at name (``expected``: what an entry that is
+        no mapping should have been; null is not an empty entry)."""
+        key = f"{self.key(name)}[{index}]"
+        if not isinstance(item, Mapping):
+            self.fail(key, f"expected {expected}, got {show(item)}")
+        return Node(item, self.source, key)
+
+    def refuse(self, name: str, why: str) -> None:
+        """Fail if the key is given: one that looks right but must not be (it stays unknown)."""
+        if name in self.data:
+            self.fail(self.key(name), why)
 
     def finish(self) -> None:
         unknown = sorted((str(k) for k in self.data if k not in self.used), key=str)

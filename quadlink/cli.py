@@ -104,7 +104,9 @@ def _run_sim(args: argparse.Namespace) -> int:
 
 def _load_flight_config(path: str, duration: float | None) -> Any:
     """The scenario, checked for flight, and its signing keys (warnings printed)."""
-    from quadlink.config.scenario import check_flyable, load_scenario, signing_keys, with_duration
+    from quadlink.config.fleet_keys import signing_keys
+    from quadlink.config.flyable import check_flyable
+    from quadlink.config.scenario import load_scenario, with_duration
 
     scenario = load_scenario(path)
     if duration is not None:

@@ -14,7 +14,8 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
-from quadlink.config.scenario import check_flyable, load_scenario
+from quadlink.config.flyable import check_flyable
+from quadlink.config.scenario import load_scenario
 from quadlink.errors import QuadlinkError
 from quadlink.fly.control import Kinematics, commanded_accel
 from quadlink.fly.preflight import formation_checks

@@ -12,7 +12,8 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from quadlink import cli
-from quadlink.config.scenario import load_scenario, signing_keys
+from quadlink.config.fleet_keys import signing_keys
+from quadlink.config.scenario import load_scenario
 from quadlink.errors import QuadlinkError
 from quadlink.mavlink import signing
 from sitl_mock import signing as vehicle_signing

@@ -34,7 +34,7 @@ def _run_sim(args: argparse.Namespace) -> int:
     from .control import JIT_ENABLED
     from .sim import simulate
     from .sim.report import metrics_document
-    from .sim.runner import attitude_rate_warnings, print_progress
+    from .sim.runner import attitude_rate_warnings, sim_progress
 
     scenario = load_scenario(
         args.config,
@@ -76,9 +76,8 @@ def _run_sim(args: argparse.Namespace) -> int:
                 "  loading compiled kernels (the first run on a machine compiles them: about 30 s)",
                 file=sys.stderr,
             )
-        result = simulate(sc, progress=None if args.quiet else print_progress())
-        if result.diverged and not args.quiet:
-            print(file=sys.stderr)
+        with sim_progress(quiet=args.quiet) as progress:
+            result = simulate(sc, progress=None if args.quiet else progress.update)
         doc = metrics_document(result)
         name = "metrics.json" if k == 0 else f"metrics_{ctl}.json"
         write_json(out / name, doc)

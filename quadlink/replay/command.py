@@ -17,6 +17,7 @@ from quadlink.fly.record import follower_errors, leader_errors
 from quadlink.logs.flightlog import FlightLog
 from quadlink.report.jsonfile import write_json
 from quadlink.report.metrics import format_table, summary_rows
+from quadlink.report.progress import ProgressLine
 
 from ..errors import QuadlinkError
 from . import measure, whatif
@@ -192,16 +193,8 @@ def _what_if(
     gain_set, profile = gains
     log(f"quadlink replay: what-if: {len(f.members)} vehicle(s) re-run with the gains of {label} ({profile})")
 
-    shown = [False]
-
-    def progress(done: float, total: float) -> None:
-        if not quiet:
-            shown[0] = True
-            print(f"\r  {done:.0f} / {total:.0f} ticks re-run", end="", file=sys.stderr, flush=True)
-
-    vehicles = whatif.what_if(f, s, gain_set, progress=progress)
-    if shown[0]:
-        print(file=sys.stderr)
+    with ProgressLine(lambda done, total, _: f"  {done:.0f} / {total:.0f} ticks re-run", quiet=quiet) as bar:
+        vehicles = whatif.what_if(f, s, gain_set, progress=bar.update)
     from quadlink.report.replay_figures import draw_whatif
 
     draw_whatif(vehicles, f"flown ({s.gains_profile})", f"what-if ({profile})", out)
@@ -236,16 +229,7 @@ def _play(flog: FlightLog, url: str, speed: float, quiet: bool, log: Log) -> int
     packets = [p for path in flog.paths for p in read_tlog(path, []).packets()]
     sysids = set(flog.vehicles)
     log(f"quadlink replay: playing the messages of system(s) {sorted(sysids)} onto {url} at {speed:g}x")
-    last = [0.0]
-
-    def progress(done: float, total: float) -> None:
-        if quiet or time.monotonic() - last[0] < 1.0:
-            return
-        last[0] = time.monotonic()
-        print(f"\r  {done:7.1f} / {total:.1f} s of the log", end="", file=sys.stderr, flush=True)
-
-    stats = play(packets, url, speed=speed, sysids=sysids, progress=progress)
-    if not quiet and last[0]:
-        print(file=sys.stderr)  # end the progress line
+    with ProgressLine(lambda done, total, _: f"  {done:7.1f} / {total:.1f} s of the log", quiet=quiet) as bar:
+        stats = play(packets, url, speed=speed, sysids=sysids, progress=bar.update)
     print(f"OK: played {stats.packets} packets ({stats.seconds:.1f} s) onto {url}")
     return 0

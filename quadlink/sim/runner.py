@@ -6,7 +6,6 @@ controllers meet sitl_mock's plant (DESIGN.md s2). Nothing on the flight path im
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -19,6 +18,7 @@ from quadlink.config.scenario import Scenario
 from quadlink.control.attitude import sampled_gain_ratio
 from quadlink.control.gain_rule import derive
 from quadlink.control.gains import GainSet
+from quadlink.report.progress import ProgressLine
 
 from ..plant.disturbances import Loads
 from ..plant.dynamics import GRAVITY, Airframe, PlantParams, plant_params
@@ -372,26 +372,13 @@ def simulate(
     return result
 
 
-def print_progress(stream: TextIO | None = None) -> Progress:
-    """Progress on stderr: a line rewritten in place on a terminal, a line per 10 % elsewhere
-    (logs and CI). The clock starts at the first report, after the kernels are loaded."""
-    out = stream if stream is not None else sys.stderr
-    tty = out.isatty()
-    start: list[float] = []
-    shown = [-1]
+def sim_progress(stream: TextIO | None = None, quiet: bool = False) -> ProgressLine:
+    """The run's progress line (``quadlink.report.progress``): simulated time, share and speed.
+    Its clock starts at the first report, after the kernels are loaded."""
 
-    def show(t_sim: float, total: float) -> None:
-        if not start:
-            start.append(time.perf_counter())
-            return
-        wall = max(time.perf_counter() - start[0], 1e-9)
+    def line(t_sim: float, total: float, wall: float) -> str:
         pct = 100.0 * t_sim / total if total > 0 else 100.0
-        line = f"  simulating {t_sim:7.1f} / {total:.1f} s  {pct:5.1f} %  {t_sim / wall:6.1f}x real time"
-        if tty:
-            out.write("\r" + line + ("\n" if t_sim >= total else ""))
-        elif int(pct // 10) > shown[0]:
-            shown[0] = int(pct // 10)
-            out.write(line + "\n")
-        out.flush()
+        speed = t_sim / max(wall, 1e-9)
+        return f"  simulating {t_sim:7.1f} / {total:.1f} s  {pct:5.1f} %  {speed:6.1f}x real time"
 
-    return show
+    return ProgressLine(line, stream=stream, quiet=quiet)

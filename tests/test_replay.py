@@ -75,16 +75,26 @@ def _numbers(a: Any, b: Any, path: str = "") -> Iterator[tuple[str, float, float
         yield path, float(a), float(b)
 
 
+def _assert_the_live_ones(live: Any, replayed: Any) -> list[tuple[str, float, float]]:
+    """The replayed metrics are the live ones: to the README's 1e-12 m (twice that; 7e-15
+    measured), the leader's attitude error (``att_*``) to the float32 rounding of its logged
+    attitude setpoint (the README's 3e-8 rad at worst, twice that; 0.7-1.6e-12 rad measured)."""
+    leaves = list(_numbers(live, replayed))
+    for attitude, bound in ((False, 2e-12), (True, 6e-8)):
+        group = [p for p in leaves if ("att_" in p[0]) == attitude]
+        worst = max(group, key=lambda p: abs(p[1] - p[2]))
+        assert abs(worst[1] - worst[2]) <= bound, worst
+    return leaves
+
+
 def test_replayed_metrics_equal_the_live_ones(flown: dict[str, Any], tmp_path: Path) -> None:
     code, doc = _replay(str(flown["tlog"]), "--config", str(flown["config"]), "--out", str(tmp_path / "r"))
     assert code == 0
     live = flown["metrics"]
     assert doc["events_s"] == live["events_s"] and doc["duration_s"] == pytest.approx(live["duration_s"])
     assert set(doc["vehicles"]) == set(live["vehicles"]) and len(live["vehicles"]) == 7
-    leaves = list(_numbers(live["vehicles"], doc["vehicles"]))
+    leaves = _assert_the_live_ones(live["vehicles"], doc["vehicles"])
     assert len(leaves) > 120  # rms, steady, max, tilt, limits, events, attitude: per vehicle
-    worst = max(leaves, key=lambda p: abs(p[1] - p[2]))
-    assert abs(worst[1] - worst[2]) <= 1e-6, worst
     # beyond the shape: the link and the modes, on the flight's clock
     link = doc["link"]["leader"]
     # 50 Hz sent, 10 % lost each way: about 45 Hz of telemetry arrive, and up to as many
@@ -109,9 +119,10 @@ def test_without_the_config_the_logs_own_reference_is_used(flown: dict[str, Any]
     live = flown["metrics"]["vehicles"]
     for name, v in doc["vehicles"].items():
         assert v["errors_from"].startswith("the log's own reference")
-        # float32 positions of a few metres: micrometres; the followers' desired positions
-        # are the tick's prediction of the leader, which the lockstep flight has exactly
-        assert v["steady_mean_norm_m"] == pytest.approx(live[name]["steady_mean_norm_m"], abs=2e-5), name
+        # float32 positions of a few metres: micrometres (the README), 5e-8 m measured; the
+        # followers' desired positions are the tick's prediction of the leader, which the
+        # lockstep flight has exactly
+        assert v["steady_mean_norm_m"] == pytest.approx(live[name]["steady_mean_norm_m"], abs=2e-6), name
 
 
 def test_what_if_with_the_flown_gains_gives_back_the_flown_setpoints(
@@ -127,9 +138,8 @@ def test_what_if_with_the_flown_gains_gives_back_the_flown_setpoints(
     ticks = {name: v["samples"] for name, v in flown["metrics"]["vehicles"].items()}
     for name, v in doc["what_if"]["vehicles"].items():
         assert v["compared"] == v["ticks"] >= ticks[name] - 1, name  # every tick re-run
-        # the logged setpoints are float32: rounding is ~1e-7 of the value
-        # the float32 rounding of the logged setpoints (~6e-8 of their value)
-        assert max(v["max_abs_rad"]) < 2e-7 and v["thrust_max_abs"] < 2e-7, (name, v)
+        # the float32 rounding of the logged setpoints: the README's 3e-8 rad at worst, twice that
+        assert max(v["max_abs_rad"]) < 6e-8 and v["thrust_max_abs"] < 6e-8, (name, v)
     assert (out / "whatif.png").stat().st_size > 1000
 
 
@@ -149,7 +159,9 @@ def test_what_if_with_other_gains_changes_only_what_they_act_on(
     )
     assert code == 0
     v = doc["what_if"]["vehicles"]
-    assert max(v["leader"]["max_abs_rad"]) < 1e-6  # the ISMC gains do not touch the leader's RISE
+    # the ISMC gains do not touch the leader's RISE: its setpoints are the flown ones, to the
+    # float32 rounding of the logged ones (the README's 3e-8 at worst)
+    assert max(v["leader"]["max_abs_rad"]) < 6e-8 and v["leader"]["thrust_max_abs"] < 6e-8, v["leader"]
     for i in range(1, 7):
         assert max(v[f"follower{i}"]["max_abs_rad"]) > math.radians(0.1), v[f"follower{i}"]
 
@@ -335,8 +347,8 @@ def test_the_vehicles_own_logs_give_the_formation_metrics(
         )
         assert code == 0
         for name, v in live["vehicles"].items():
-            for key in ("rms_m", "steady_mean_abs_m", "max_abs_m"):
-                assert doc["vehicles"][name][key] == pytest.approx(v[key], abs=1e-9), (name, key)
+            for key in ("rms_m", "steady_mean_abs_m", "max_abs_m"):  # the README: to 1e-12 m
+                assert doc["vehicles"][name][key] == pytest.approx(v[key], abs=2e-12), (name, key)
     logs = sorted((tmp_path / "run" / "onboard").glob(f"vehicle*.{suffix}"))
     assert len(logs) == 7
     code, doc = _replay(*map(str, logs), "--config", str(cfg), "--out", str(tmp_path / "r"))
@@ -344,10 +356,14 @@ def test_the_vehicles_own_logs_give_the_formation_metrics(
     assert doc["log_format"] == ("ulog" if suffix == "ulg" else "dataflash")
     lead, lead_live = doc["vehicles"]["leader"], live["vehicles"]["leader"]
     assert lead["steady_mean_norm_m"] < 5e-3 and lead_live["steady_mean_norm_m"] < 5e-3
+    # the README: the live metrics to 0.01 mm (leader) and 0.5 mm (follower peaks); twice that
+    # (measured: leader 0.011 mm (ULog), 0.014 mm (dataflash); peaks 0.3-0.9 mm, 0.3-0.7 mm)
+    steady = abs(lead["steady_mean_norm_m"] - lead_live["steady_mean_norm_m"])
+    assert steady <= 2e-5, (lead["steady_mean_norm_m"], lead_live["steady_mean_norm_m"])
     for i in range(1, 7):
         v, w = doc["vehicles"][f"follower{i}"], live["vehicles"][f"follower{i}"]
         peak, peak_live = v["events"][0]["peak_norm_m"], w["events"][0]["peak_norm_m"]
-        assert peak == pytest.approx(peak_live, rel=0.15, abs=0.005), (i, peak, peak_live)
+        assert peak == pytest.approx(peak_live, rel=0.0, abs=1e-3), (i, peak, peak_live)
     following = "OFFBOARD" if personality == "px4" else "GUIDED"
     assert doc["modes_s"]["leader"][following] >= DURATION_S - 0.5
     assert "taken as one clock" in " ".join(doc["log_problems"])
@@ -438,10 +454,8 @@ def test_a_lost_world_record_loses_that_vehicle_only(flown: dict[str, Any], tmp_
     code, doc = _replay(str(path), "--config", str(flown["config"]), "--out", str(tmp_path / "r"))
     assert code == 0
     assert "follower2" not in doc["vehicles"] and any("follower2" in p for p in doc["log_problems"])
-    for name, v in doc["vehicles"].items():
-        assert v["steady_mean_norm_m"] == pytest.approx(
-            flown["metrics"]["vehicles"][name]["steady_mean_norm_m"], abs=1e-9
-        )
+    live = {k: v for k, v in flown["metrics"]["vehicles"].items() if k != "follower2"}
+    _assert_the_live_ones(live, doc["vehicles"])  # the other vehicles' metrics
 
 
 def test_a_config_that_is_not_the_flights_is_refused(

@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -41,6 +43,7 @@ def test_sim_writes_metrics_and_figures(tmp_path: Path) -> None:
     assert f"results in {out}" in p.stdout
 
 
+@pytest.mark.slow  # the paper's full scenario (PD: until it diverges at 63.6 s)
 def test_divergence_exits_non_zero(tmp_path: Path) -> None:
     p = _quadlink(
         "sim", "--config", "configs/paper.yaml", "--controller", "pd", "--out", str(tmp_path), "--quiet"

@@ -96,6 +96,7 @@ def test_end_to_end_as_a_user_runs_it(tmp_path: Path) -> None:
     assert all(not hb.base_mode & 128 for hb in last_hb.values())
 
 
+@pytest.mark.slow  # 66 s flights, through all three of the paper's events
 @pytest.mark.parametrize("personality", ["px4", "ardupilot"])
 def test_formation_meets_the_issue_figures(tmp_path: Path, personality: str) -> None:
     """The shipped flight through its three events (the 10 s gust, the leader's 50 s step,

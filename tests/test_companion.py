@@ -8,7 +8,6 @@ arms, switches modes and reads telemetry, all through the companion's listen sid
 
 from __future__ import annotations
 
-import argparse
 import math
 import socket
 import threading
@@ -22,24 +21,20 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from sitl_client import PX4_OFFBOARD, Client, quat_ned
 
-from quadlink.companion.loop import (
+from quadlink.cli import build_parser, companion_config
+from quadlink.companion.config import CompanionConfig
+from quadlink.companion.law import (
     COMPANION_250HZ,
     COMPANION_TD_R,
     DEFAULT_INERTIA,
     DEFAULT_TORQUE_SCALE_RP,
     DEFAULT_TORQUE_SCALE_YAW,
-    LEVEL_HOLD,
-    TRACKING,
-    Companion,
-    CompanionConfig,
     TorqueLaw,
-    add_arguments,
     check_gains,
-    config_from_args,
-    gains_stable,
-    run_from_args,
 )
+from quadlink.companion.loop import LEVEL_HOLD, TRACKING, Companion
 from quadlink.control.gains import PAPER
+from quadlink.control.stability import gains_stable
 from quadlink.errors import QuadlinkError
 from quadlink.mavlink.proxy import attitude_setpoint_of
 from quadlink.plant.disturbances import Loads
@@ -170,10 +165,11 @@ def test_a_positive_ned_error_gives_a_positive_frd_torque(
 
 # ---------------------------------------------------------------------- the command line
 def test_options_and_their_errors() -> None:
-    parser = argparse.ArgumentParser()
-    add_arguments(parser)
-    args = parser.parse_args(["--vehicle", "udpin:127.0.0.1:14540", "--listen", "udpout:127.0.0.1:14541"])
-    cfg = config_from_args(args)
+    parser = build_parser()
+    args = parser.parse_args(
+        ["companion", "--vehicle", "udpin:127.0.0.1:14540", "--listen", "udpout:127.0.0.1:14541"]
+    )
+    cfg = companion_config(args)
     assert cfg.rate_hz == 250.0 and cfg.gains_name == "companion-250hz" and cfg.loss_action == "land"
     assert cfg.torque_scale_rp == pytest.approx(4.0, rel=1e-4)  # sitl_mock's 2 x 0.2 m x 10 N
     assert cfg.torque_scale_yaw == pytest.approx(8.267, rel=1e-3)
@@ -186,13 +182,13 @@ def test_options_and_their_errors() -> None:
         (["--gains", "paper"], "--gains paper"),
     ]:
         bad = parser.parse_args(
-            [*["--vehicle", "udpin:127.0.0.1:1", "--listen", "udpout:127.0.0.1:2"], *extra]
+            ["companion", *["--vehicle", "udpin:127.0.0.1:1", "--listen", "udpout:127.0.0.1:2"], *extra]
         )
         with pytest.raises(QuadlinkError, match=option):
-            run_from_args(bad)
-    bad_url = parser.parse_args(["--vehicle", "udp:nowhere", "--listen", "udpout:127.0.0.1:2"])
+            bad.func(bad)
+    bad_url = parser.parse_args(["companion", "--vehicle", "udp:nowhere", "--listen", "udpout:127.0.0.1:2"])
     with pytest.raises(QuadlinkError, match="udp:nowhere"):
-        run_from_args(bad_url)
+        bad_url.func(bad_url)
 
 
 # ---------------------------------------------------------------------- flights

@@ -20,6 +20,8 @@ F = TypeVar("F", bound=Callable[..., Any])
 # numba's on-disk cache checks only the timestamp of a function's own file, so a kernel whose
 # callee changed in another module would load stale machine code. Keying the cache folder
 # on the text of every module that holds kernels makes any edit start a fresh cache.
+# quadlink/logs/tlog_frames.py is not listed: its kernels call and read only their own module,
+# which numba's check covers, and listing it would recompile all of these at an edit there.
 _KERNEL_FILES = (
     "quadlink/control/*.py",
     "quadlink/sim/engine.py",
@@ -35,7 +37,7 @@ _KERNEL_FILES = (
 _KEEP_CACHES = 4
 # Modules under those patterns that no kernel compiles or reads a constant of (numba freezes
 # the globals a kernel reads, so a module of constants must stay in the key).
-_NO_KERNELS = frozenset({"response.py", "gain_rule.py", "gains.py"})
+_NO_KERNELS = frozenset({"response.py", "gain_rule.py", "gains.py", "stability.py"})
 
 
 def _source_digest() -> str:

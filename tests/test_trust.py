@@ -25,7 +25,7 @@ from quadlink.mavlink.trust import (
     implausible_attitude,
     implausible_position,
 )
-from quadlink.replay.rebuild import taken_positions
+from quadlink.replay.rebuilt import taken_positions
 
 Z3 = np.zeros(3)
 

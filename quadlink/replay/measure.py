@@ -19,7 +19,7 @@ from quadlink.fly.record import metrics_document
 from quadlink.report.metrics import vehicle_metrics
 
 from ..mavlink.codec import SIGNAL_FIELDS
-from .rebuild import Flight, Member
+from .rebuilt import Member, RebuiltFlight
 
 Array = NDArray[np.float64]
 _SIG = {name: k for k, name in enumerate(SIGNAL_FIELDS)}
@@ -27,7 +27,7 @@ GAP_MIN_S = 0.25  # a silence shorter than this is jitter, not a gap
 VANISHED_S = 2.0  # silent this long before the log ends: the vehicle vanished
 
 
-def metrics(f: Flight, s: Scenario | None) -> dict[str, Any]:
+def metrics(f: RebuiltFlight, s: Scenario | None) -> dict[str, Any]:
     """metrics.json's document for a replayed log."""
     extra = _extra(f)
     if s is not None and f.mission_clock:
@@ -59,7 +59,7 @@ def metrics(f: Flight, s: Scenario | None) -> dict[str, Any]:
     return _without_config(f, extra)
 
 
-def _without_config(f: Flight, extra: dict[str, Any]) -> dict[str, Any]:
+def _without_config(f: RebuiltFlight, extra: dict[str, Any]) -> dict[str, Any]:
     cfg = MetricsConfig()
     vehicles: dict[str, Any] = {}
     for m in f.members:
@@ -93,7 +93,7 @@ def _without_config(f: Flight, extra: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def logged_errors(f: Flight, m: Member) -> tuple[Array, Array]:
+def logged_errors(f: RebuiltFlight, m: Member) -> tuple[Array, Array]:
     """(t, desired - reported) from a quadlink log's own ``ql_ctl`` desired positions."""
     q = f.log.quadlink
     sig = q.signals.get(m.index) if q is not None else None
@@ -105,7 +105,7 @@ def logged_errors(f: Flight, m: Member) -> tuple[Array, Array]:
     return np.array(m.track.t)[ok], err[ok]
 
 
-def _extra(f: Flight) -> dict[str, Any]:
+def _extra(f: RebuiltFlight) -> dict[str, Any]:
     log = f.log
     end = max((sp[1] for m in f.members if (sp := m.log.span_s()) is not None), default=0.0)
     q = log.quadlink
@@ -138,7 +138,7 @@ def _extra(f: Flight) -> dict[str, Any]:
     }
 
 
-def _event_time(f: Flight, t_log: float, name: str) -> float:
+def _event_time(f: RebuiltFlight, t_log: float, name: str) -> float:
     """An event's mission time, through the telemetry of the vehicle it names (a lost leader's
     clock stops with its telemetry), or of whichever vehicle was still reporting then."""
     named = [m for m in f.members if m.name == name]
@@ -147,7 +147,7 @@ def _event_time(f: Flight, t_log: float, name: str) -> float:
     return float(f.to_track_time(np.array([t_log]), pick[0] if pick else None)[0])
 
 
-def link_stats(f: Flight, m: Member, log_end_s: float) -> dict[str, Any]:
+def link_stats(f: RebuiltFlight, m: Member, log_end_s: float) -> dict[str, Any]:
     """Setpoint rate and jitter as logged (on the flight's clock: a lockstep flight's log is
     stamped in wall time, which runs slower), telemetry rate and gaps on the vehicle's own
     clock where its messages carry one, and whether it vanished before the log ended."""
@@ -208,7 +208,7 @@ def _rate(t: Array) -> dict[str, float | int | None]:
     }
 
 
-def time_in_modes(f: Flight, m: Member, log_end_s: float) -> dict[str, float]:
+def time_in_modes(f: RebuiltFlight, m: Member, log_end_s: float) -> dict[str, float]:
     """Seconds (on the flight's clock) in each flight mode, and armed; the last mode lasts
     to the vehicle's last message."""
     v = m.log

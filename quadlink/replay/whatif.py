@@ -38,7 +38,7 @@ from ..control.constants import GRAVITY
 from ..control.gains import GainSet
 from ..control.leader import Limits
 from ..mavlink.codec import SIGNAL_FIELDS, ThrustProfile
-from .rebuild import Flight, Member, accepted
+from .rebuilt import Member, RebuiltFlight, accepted
 from .result import WhatIfVehicle
 
 Array = NDArray[np.float64]
@@ -73,7 +73,7 @@ class _State:
 
 
 def what_if(
-    f: Flight,
+    f: RebuiltFlight,
     s: Scenario,
     gains: GainSet,
     default_hover: float = 0.5,
@@ -134,7 +134,7 @@ def _reset(st: _State) -> None:
     st.bias.reset()
 
 
-def _ticks(f: Flight) -> list[_Tick]:
+def _ticks(f: RebuiltFlight) -> list[_Tick]:
     q = f.log.quadlink
     out = []
     for i, m in enumerate(f.members):
@@ -154,19 +154,19 @@ def _ticks(f: Flight) -> list[_Tick]:
     return out
 
 
-def _file_ordered(f: Flight) -> bool:
+def _file_ordered(f: RebuiltFlight) -> bool:
     """One .tlog: its records are in the order the flight loop saw things. ULogs and
     dataflash logs (and several files) are ordered by time instead."""
     return f.log.format == "tlog" and len(f.log.paths) == 1
 
 
-def _same_pass(f: Flight, a: _Tick, b: _Tick) -> bool:
+def _same_pass(f: RebuiltFlight, a: _Tick, b: _Tick) -> bool:
     """One pass of the flight loop: its records are written back to back (a .tlog), or the
     ticks share a time (other logs)."""
     return b.seq == a.seq + 1 if _file_ordered(f) else abs(b.key - a.key) < 1e-9
 
 
-def _resets(f: Flight) -> list[tuple[int, int]]:
+def _resets(f: RebuiltFlight) -> list[tuple[int, int]]:
     q = f.log.quadlink
     if q is None:
         return []
@@ -187,7 +187,7 @@ def _kinematics(st: _State, row: int) -> Kinematics:
     return Kinematics(tr.t[row], tr.pos[row].copy(), tr.vel[row].copy(), tr.yaw[row], yaw_rate, accel)
 
 
-def _pass(f: Flight, s: Scenario, states: list[_State], ticks: list[_Tick], shift: Array) -> None:
+def _pass(f: RebuiltFlight, s: Scenario, states: list[_State], ticks: list[_Tick], shift: Array) -> None:
     batch: list[tuple[_State, int, FollowerTick]] = []
     for tk in ticks:
         st = states[tk.member]
@@ -225,7 +225,7 @@ def _pass(f: Flight, s: Scenario, states: list[_State], ticks: list[_Tick], shif
             _finish(st, row, tick.t, cmd)
 
 
-def _leader_kin(f: Flight, lead: _State, seq: int) -> Kinematics | None:
+def _leader_kin(f: RebuiltFlight, lead: _State, seq: int) -> Kinematics | None:
     """The leader's state a follower's tick used: the flight loop's newest, built from the
     leader's newest report before the tick (a report it did not tick on, too: before the
     mission's first leader tick, or while the leader was not flying)."""
@@ -277,7 +277,7 @@ def _rates_at(m: Member, row: int) -> Array:
     return m.log.attitude.rates_flu[m.att_rows[row]]
 
 
-def _result(f: Flight, st: _State) -> WhatIfVehicle:
+def _result(f: RebuiltFlight, st: _State) -> WhatIfVehicle:
     m = st.m
     rows = np.array([r for r, _e, _u in st.out], dtype=np.int64)
     t = np.array(m.track.t)[rows] if rows.size else np.zeros(0)
@@ -287,7 +287,7 @@ def _result(f: Flight, st: _State) -> WhatIfVehicle:
     return WhatIfVehicle(m.name, t, flown_e, flown_u, new_e, new_u)
 
 
-def _flown(f: Flight, m: Member, rows: NDArray[np.int64]) -> tuple[Array, Array]:
+def _flown(f: RebuiltFlight, m: Member, rows: NDArray[np.int64]) -> tuple[Array, Array]:
     """The setpoints the flight sent at those ticks: quadlink's logged signals, or for other
     logs the first SET_ATTITUDE_TARGET sent after the tick's telemetry (an onboard log holds
     none: the first attitude setpoint it reports following)."""

@@ -23,7 +23,8 @@ from quadlink.report.replay_result import Replay, VehicleTrack
 from ..errors import QuadlinkError
 from . import measure, whatif
 from .load import read_logs
-from .rebuild import Flight, Member, rebuild
+from .rebuild import rebuild
+from .rebuilt import Member, RebuiltFlight
 
 Log = Callable[[str], None]
 MAX_TEXT_LINES = 20  # warnings printed on the console
@@ -110,7 +111,7 @@ def _has_errors(doc: dict[str, Any]) -> bool:
     return any("steady_mean_norm_m" in v for v in doc["vehicles"].values())
 
 
-def track_rows(f: Flight) -> list[list[str]]:
+def track_rows(f: RebuiltFlight) -> list[list[str]]:
     """Per vehicle, what its track says without a reference: span, path, speed, tilt."""
     rows = [
         ["vehicle", "role", "sysid", "samples", "span [s]", "path [m]", "max speed [m/s]", "max tilt [deg]"]
@@ -142,13 +143,13 @@ def _max_deg(angles: list[float]) -> str:
 
 
 # ---------------------------------------------------------------------- figures' input
-def _view(f: Flight, s: Scenario | None, doc: dict[str, Any]) -> Replay:
+def _view(f: RebuiltFlight, s: Scenario | None, doc: dict[str, Any]) -> Replay:
     vehicles = [_vehicle_view(f, s, m) for m in f.members]
     label = "mission time [s]" if f.mission_clock else "log time [s]"
     return Replay(", ".join(Path(p).name for p in f.log.paths), label, vehicles, doc, list(f.log.problems))
 
 
-def _vehicle_view(f: Flight, s: Scenario | None, m: Member) -> VehicleTrack:
+def _vehicle_view(f: RebuiltFlight, s: Scenario | None, m: Member) -> VehicleTrack:
     v = m.log
     kin, att, sent = v.kinematic, v.attitude, v.sent
     vt = VehicleTrack(m.name, m.role, m.sysid)
@@ -174,7 +175,7 @@ def _vehicle_view(f: Flight, s: Scenario | None, m: Member) -> VehicleTrack:
     return vt
 
 
-def _errors(f: Flight, s: Scenario | None, m: Member) -> tuple[np.ndarray, np.ndarray]:
+def _errors(f: RebuiltFlight, s: Scenario | None, m: Member) -> tuple[np.ndarray, np.ndarray]:
     if s is None or not f.mission_clock:
         return measure.logged_errors(f, m)
     if m.role == "leader":
@@ -188,7 +189,7 @@ def _errors(f: Flight, s: Scenario | None, m: Member) -> tuple[np.ndarray, np.nd
 
 # ---------------------------------------------------------------------- what-if
 def _what_if(
-    f: Flight, s: Scenario, gains: Any, label: str, out: Path, log: Log, quiet: bool
+    f: RebuiltFlight, s: Scenario, gains: Any, label: str, out: Path, log: Log, quiet: bool
 ) -> dict[str, Any]:
     gain_set, profile = gains
     log(f"quadlink replay: what-if: {len(f.members)} vehicle(s) re-run with the gains of {label} ({profile})")

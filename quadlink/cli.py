@@ -125,7 +125,7 @@ def _load_flight_config(path: str, duration: float | None) -> Any:
 
 
 def _run_check(args: argparse.Namespace) -> int:
-    from quadlink.fly.preflight import formation_checks
+    from quadlink.fly.checks import formation_checks
 
     scenario, keys = _load_flight_config(args.config, None)
     checks = formation_checks(scenario)

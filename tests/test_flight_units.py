@@ -16,8 +16,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from quadlink.config.scenario import check_flyable, load_scenario
 from quadlink.errors import QuadlinkError
+from quadlink.fly.checks import formation_checks
 from quadlink.fly.control import Kinematics, commanded_accel
-from quadlink.fly.preflight import formation_checks
 from quadlink.logs.tlog_writer import TlogWriter
 from quadlink.mavlink import codec
 from quadlink.model import frames

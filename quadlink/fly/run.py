@@ -31,6 +31,8 @@ from ..errors import FlightError
 from ..mavlink import codec, mav
 from ..mavlink.session import PX4, Session
 from . import preflight
+from .checks import checks as flight_checks
+from .checks import desired_positions, where
 from .control import FollowerTick, Kinematics, OuterLoop, followers_step, joining
 from .failsafe import Bounds, Landing, divergence, landing_done, landing_targets, predicted, setpoint_problem
 from .gains import GainPlanner, loop_delay_s
@@ -204,7 +206,7 @@ class Flight(FlightIO):
             v.loop.warm_up()
         plan = self._preflight_plan()
         start = self._start_positions(plan)
-        checks += preflight.checks(self, s, start, plan.reference, plan.frame_yaw_rad)
+        checks += flight_checks(self.vehicles, s, start, plan.reference, plan.frame_yaw_rad)
         failed = [c for c in checks if not c.ok]
         for c in checks:
             self.log(f"  {'PASS' if c.ok else 'FAIL'}  {c.name}: {c.detail}")
@@ -231,7 +233,7 @@ class Flight(FlightIO):
             self.log(f"quadlink fly: control kernels compiled in {took:.0f} s (cached for the next run)")
 
     def _start_positions(self, plan: MissionPlan) -> dict[str, np.ndarray]:
-        pos = preflight.desired_positions(self.s, np.array([0.0]), plan.reference, plan.frame_yaw_rad)[0]
+        pos = desired_positions(self.s, np.array([0.0]), plan.reference, plan.frame_yaw_rad)[0]
         return {v.name: pos[v.index] for v in self.vehicles}
 
     def _preflight_plan(self) -> MissionPlan:
@@ -292,7 +294,7 @@ class Flight(FlightIO):
             refused = [(v, p) for v, p in self._offboard if not p.ok]
             v, p = refused[0]
             if attempt == OFFBOARD_TRIES or p.result != mav.MAV_RESULT_DENIED:
-                raise FlightError(f"{preflight.where(v)}: switching to offboard refused: {p.error}")
+                raise FlightError(f"{where(v)}: switching to offboard refused: {p.error}")
             self.log(f"quadlink fly: {v.name}: offboard refused ({p.error}): streaming again, then retrying")
             todo = [v for v, _ in refused]
             self._offboard = [(v, p) for v, p in self._offboard if p.ok]
@@ -393,7 +395,7 @@ class Flight(FlightIO):
         bad = [(v, p) for v, p in pend if not p.ok]
         if bad:
             v, p = bad[0]
-            raise FlightError(f"{preflight.where(v)}: {what} refused: {p.error}")
+            raise FlightError(f"{where(v)}: {what} refused: {p.error}")
 
     def _takeoff(self) -> None:
         alt = self.s.flight.takeoff_altitude_m
@@ -540,7 +542,7 @@ class Flight(FlightIO):
         else:
             eta, thrust = v.ident.step(t, a.euler_enu_flu, float(pos[2]), float(p.vel_enu[2]))
         if v.ident.problem:
-            raise FlightError(f"{preflight.where(v)}: identification stopped: {v.ident.problem}")
+            raise FlightError(f"{where(v)}: identification stopped: {v.ident.problem}")
         v.session.link.send(codec.attitude_target(v.session.sysid, p.stamp_ms, eta, thrust))
 
     def _identified(self) -> bool:

@@ -223,15 +223,15 @@ raise SystemExit(code)
 
 # (file ending, function): the costs of one control tick and of the loop around it
 PROFILED = [
-    ("quadlink/fly/run.py", "_mission", "the mission loop (the rows below: the whole process)"),
+    ("quadlink/fly/mission.py", "_mission", "the mission loop (the rows below: the whole process)"),
     ("quadlink/fly/io.py", "pump", "select + drain every link + Session.handle"),
     ("quadlink/mavlink/link.py", "recv", "one link drained (pymavlink recv_msg loop)"),
     ("pymavlink/dialects/v20/ardupilotmega.py", "decode", "pymavlink: one message decoded"),
     ("quadlink/mavlink/session.py", "handle", "one message taken by the session"),
     ("quadlink/logs/tlog_writer.py", "write", "one .tlog record"),
-    ("quadlink/fly/run.py", "service", "one pass over every vehicle"),
-    ("quadlink/fly/run.py", "_on_telemetry", "one vehicle's telemetry handled"),
-    ("quadlink/fly/run.py", "_control_tick", "one vehicle's control tick"),
+    ("quadlink/fly/mission.py", "_serve", "one pass over every vehicle"),
+    ("quadlink/fly/mission.py", "_on_telemetry", "one vehicle's telemetry handled"),
+    ("quadlink/fly/setpoints.py", "control_tick", "one vehicle's control tick"),
     (
         "quadlink/fly/control.py",
         "leader_step",
@@ -243,11 +243,11 @@ PROFILED = [
         "a follower's ISMC (the first call loads its compiled kernels)",
     ),
     ("quadlink/fly/control.py", "predicted", "a state prediction"),
-    ("quadlink/fly/run.py", "_record", "errors + signals logged per tick"),
+    ("quadlink/fly/setpoints.py", "_record", "errors + signals logged per tick"),
     ("quadlink/mavlink/codec.py", "attitude_target", "SET_ATTITUDE_TARGET built"),
     ("quadlink/mavlink/link.py", "send", "one message packed and sent"),
-    ("quadlink/fly/run.py", "_watch", "failsafe watch, per service pass"),
-    ("quadlink/fly/run.py", "_watch_separation", "pairwise separation, per service pass"),
+    ("quadlink/fly/watch.py", "check", "failsafe watch, per pass of the loop"),
+    ("quadlink/fly/failsafe.py", "separation", "pairwise separation, per watch"),
 ]
 
 
@@ -489,7 +489,7 @@ def print_profile(path: Path, top: int) -> None:
     rows = profile_summary(path)
     print_rows(rows)
     by_name = {row[0]: row for row in rows[1:]}
-    mission, ticks = by_name.get("run.py:_mission"), by_name.get("run.py:_control_tick")
+    mission, ticks = by_name.get("mission.py:_mission"), by_name.get("setpoints.py:control_tick")
     if mission and ticks and int(ticks[1]):
         per = 1e6 * float(mission[3]) / int(ticks[1])
         print(f"mission loop CPU per control tick (one vehicle, one tick): {per:.0f} us under the profiler")

@@ -152,7 +152,7 @@ def _run_fly(args: argparse.Namespace) -> int:
     import threading
 
     from quadlink.fly import embedded
-    from quadlink.fly.run import Flight
+    from quadlink.fly.mission import Mission
     from quadlink.logs.tlog_writer import TlogWriter
     from quadlink.report.metrics import format_table, summary_rows
 
@@ -170,7 +170,7 @@ def _run_fly(args: argparse.Namespace) -> int:
     log = (lambda text: None) if args.quiet else (lambda text: print(text, file=sys.stderr, flush=True))
     tlog = TlogWriter(out / "flight.tlog")
     fleet = None
-    flight: Flight | None = None
+    flight: Mission | None = None
     signals_seen: list[int] = []
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -203,7 +203,7 @@ def _run_fly(args: argparse.Namespace) -> int:
             from sitl_mock.autopilot import true_hover
 
             hover = true_hover(scenario.flight.sim.personality, scenario.attitude.loop)
-        flight = Flight(
+        flight = Mission(
             scenario, urls, tlog, log, embedded=fleet is not None, known_hover=hover, keys=keys.by_vehicle
         )
         result = flight.run()

@@ -231,7 +231,7 @@ def _start_external_fleet(tmp_path: Path) -> tuple[subprocess.Popen[bytes], Path
 
 def test_a_killed_fleet_is_noticed_on_the_loops_clock(tmp_path: Path) -> None:
     """kill -9 of the external sitl-mock mid-flight: its vehicles' clocks stop with it, so
-    quadlink judges the silence on its own loop clock (run.WALL_LOSS_S, 1 s), names every
+    quadlink judges the silence on its own loop clock (mission.WALL_LOSS_S, 1 s), names every
     vehicle lost, exits non-zero, and waits for the lost ones LOST_LAND_WAIT_S (5 s), not the
     disarm timeout (120 s). The times asserted are the ones the flight recorded."""
     sim, _log, vehicles = _start_external_fleet(tmp_path)

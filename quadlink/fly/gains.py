@@ -9,13 +9,22 @@ paper's gains on a real autopilot limit-cycle at the tilt limit: DESIGN.md s6).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 from quadlink.config.scenario import Scenario, VehicleConfig
 
 from ..control.constants import GRAVITY
 from ..control.gain_rule import PHASE_MARGIN_DEG, Derivation, VehicleResponse, assess, derive
 from ..control.gains import GainSet
+from ..control.leader import Limits
+from ..mavlink.codec import ThrustProfile
+from .control import OuterLoop
+
+if TYPE_CHECKING:
+    from .vehicle import FlightVehicle
 
 DEFAULT_LINK_DELAY_S = 0.02  # assumed when TIMESYNC has not measured the link
 DELAY_QUANTUM_S = 0.01  # measured delays are rounded up to this: the gains do not flicker
@@ -79,3 +88,51 @@ class GainPlanner:
                 "gains: auto derives gains for this response)"
             )
         return s.gains, note
+
+
+def fleet_lag_s(vehicles: list[FlightVehicle]) -> float | None:
+    """The worst TIMESYNC loop lag of the fleet: one link delay for the gain rule, so that
+    vehicles alike get one gain set (their followers are stepped in one kernel call)."""
+    lags = [v.session.lag_s for v in vehicles if v.session.lag_s is not None]
+    return max(lags) if lags else None
+
+
+def outer_loop(s: Scenario, role: str, gains: GainSet, profile: ThrustProfile) -> OuterLoop:
+    """A vehicle's outer loop, within the config's tilt and thrust limits."""
+    limits = Limits(
+        s.limits.max_tilt_rad,
+        s.limits.thrust_min_weight * profile.weight_n,
+        min(s.limits.thrust_max_weight * profile.weight_n, profile.max_thrust_n),
+    )
+    return OuterLoop(role, gains, limits, profile.weight_n)
+
+
+class GainNotes:
+    """Each vehicle's gains, said once for the vehicles that share them."""
+
+    def __init__(self, log: Callable[[str], None]) -> None:
+        self.log = log
+        self._first: dict[str, str] = {}  # note -> the first vehicle that flies it
+
+    def say(self, name: str, note: str) -> None:
+        if note not in self._first:
+            self._first[note] = name
+            self.log(f"  {name}: {note}")
+        else:
+            self.log(f"  {name}: gains as {self._first[note]}'s")
+
+
+def compile_kernels(s: Scenario, log: Callable[[str], None]) -> None:
+    """Compile (or load from the cache) the laws' kernels before any vehicle is answered:
+    a cold compile takes tens of seconds, which a lockstep fleet would first wait out and
+    then, timed out, run ahead through at its free-running speed."""
+    started = time.monotonic()
+    limits = Limits(s.limits.max_tilt_rad, 1.0, 20.0)
+    g = s.gains
+    slowed = replace(g, formation=replace(g.formation, adapt=g.formation.adapt * 0.5))
+    for gains in (g, slowed):  # an adaptive rate other than 1 steps P by arrays: other kernels
+        for role in ("leader", "follower"):
+            OuterLoop(role, gains, limits, 10.0).warm_up()
+    took = time.monotonic() - started
+    if took > 2.0:
+        log(f"quadlink fly: control kernels compiled in {took:.0f} s (cached for the next run)")

@@ -1,6 +1,7 @@
 """The flight's links: draining every vehicle's socket without blocking, waiting on
-conditions while the per-telemetry work goes on, and the log-only messages (the controller's
-signals and events) written into the same ``.tlog`` as the traffic."""
+conditions while the per-telemetry work goes on (``serve``, the flight loop's pass, after every
+pump), and the log-only messages (the controller's signals and events) written into the same
+``.tlog`` as the traffic."""
 
 from __future__ import annotations
 
@@ -22,8 +23,16 @@ ALIVE_STEP_S = 0.1  # the most one pass of the loop counts for on the link-loss 
 
 
 class FlightIO:
-    def __init__(self, vehicles: list[FlightVehicle], tlog: TlogWriter, log: Log) -> None:
+    def __init__(
+        self,
+        vehicles: list[FlightVehicle],
+        tlog: TlogWriter,
+        log: Log,
+        serve: Callable[[], None] | None = None,
+    ) -> None:
+        """serve: the work of one pass of the flight loop, done after every pump of a wait."""
         self.vehicles = vehicles
+        self.serve = serve or (lambda: None)
         self.tlog = tlog
         tlog.hold()
         self.log = log
@@ -68,11 +77,8 @@ class FlightIO:
             v.session.poll(wall)
         return count
 
-    def service(self) -> None:
-        """Work done on every pass of every wait: overridden by the flight loop."""
-
     def wait_for(self, what: str, done: Callable[[], bool], timeout_s: float, poll_s: float = 0.002) -> None:
-        """Pump (and service) until done() or the timeout, which raises FlightError(what)."""
+        """Pump (and serve) until done() or the timeout, which raises FlightError(what)."""
         deadline = time.monotonic() + timeout_s
         while not done():
             if self.stop_requested:
@@ -80,4 +86,4 @@ class FlightIO:
             if time.monotonic() > deadline:
                 raise FlightError(what)
             self.pump(poll_s)
-            self.service()
+            self.serve()

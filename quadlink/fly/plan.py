@@ -39,6 +39,20 @@ class MissionPlan:
     def follower_join(self, slot: int) -> Join:
         return self.joins[slot] if slot < len(self.joins) else Join()
 
+    def vehicle_join(self, index: int) -> Join:
+        """The join of the flight's vehicle index: the leader's (0), else its slot's."""
+        if index == 0:
+            return self.reference.join
+        return self.follower_join(index - 1)
+
+
+def ref_shift(s: Scenario) -> Array:
+    """What the leader's reference is raised by [m]: a take-off start flies it at the take-off
+    altitude."""
+    if s.flight.start == "takeoff":
+        return np.array([0.0, 0.0, s.flight.takeoff_altitude_m])
+    return np.zeros(3)
+
 
 def heading(s: Scenario, leader_yaw: float) -> Heading | None:
     """None: the configured reference's own yaw (the leader already faces it). Otherwise the
@@ -95,3 +109,22 @@ def plan_mission(
         )
         joins.append(join(e[0], e_dot[0]))
     return MissionPlan(MissionReference(s.reference, head, leader_join), tuple(joins), frame)
+
+
+def plan_lines(plan: MissionPlan, names: list[str]) -> list[str]:
+    """The plan in words: the leader's heading, and each vehicle's join (names: by the flight's
+    vehicle index, the leader first)."""
+    out = []
+    head = plan.reference.heading
+    if head is not None:
+        to = "held" if head.end_rad is None else f"turning to {math.degrees(head.end_rad):.0f} deg"
+        out.append(f"  mission heading: {math.degrees(head.start_rad):.0f} deg (ENU yaw, the leader's), {to}")
+    for index, name in enumerate(names):
+        j = plan.vehicle_join(index)
+        if j.duration_s > 0.0:
+            gap, speed = float(np.linalg.norm(j.offset_enu_m)), float(np.linalg.norm(j.rate_enu_m_s))
+            out.append(
+                f"  {name}: joins its place from {gap:.2f} m and {speed:.2f} m/s off it "
+                f"in {j.duration_s:.1f} s"
+            )
+    return out

@@ -9,8 +9,10 @@ time, carried forward at its reported velocity: zero time in lockstep).
 
 from __future__ import annotations
 
+import math
+from collections import deque
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -21,7 +23,15 @@ from quadlink.model.mission import Join, MissionReference
 from quadlink.model.trajectory import Trajectory
 from quadlink.report.metrics import vehicle_metrics
 
-from .verdict import DISTURBED_S, JOIN_SETTLE_S, phases
+from ..control.gains import GainSet
+from .vehicle import Event
+from .verdict import DISTURBED_S, JOIN_SETTLE_S, failure_line, oscillating_from, phases
+
+if TYPE_CHECKING:
+    from quadlink.mavlink.link import Link
+
+    from .plan import MissionPlan
+    from .vehicle import FlightVehicle
 
 Array = NDArray[np.float64]
 
@@ -172,4 +182,133 @@ def metrics_document(
         "join_s": join_end - JOIN_SETTLE_S,
         **extra,
         "vehicles": vehicles,
+    }
+
+
+# ---------------------------------------------------------------------- quadlink fly's record
+@dataclass
+class FlightResult:
+    metrics: dict[str, Any]
+    events: list[Event]
+    completed: bool  # the mission ran to its end
+    interrupted: bool
+    ok: bool  # completed, nobody lost, released, fenced or too close, nothing diverged
+    tlog_path: str
+    delays_ms: dict[str, float | None] = field(default_factory=dict)
+
+
+def world_values(v: FlightVehicle, plan: MissionPlan, t0_ms: float) -> list[float]:
+    """Where v is in the world and on the mission clock, and its thrust profile, exact to
+    float64 (DEBUG_FLOAT_ARRAY carries float32: each value is logged as two), so that a
+    replay rebuilds the same errors and a what-if the same setpoints (``codec.world_record``)."""
+    assert v.profile is not None
+    origin = v.origin_enu if v.origin_enu is not None else np.zeros(3)
+    join = plan.vehicle_join(v.index)
+    head = plan.reference.heading
+    heading = (
+        [math.nan, math.nan, math.nan]
+        if head is None or v.index != 0
+        else [head.start_rad, math.nan if head.end_rad is None else head.end_rad, head.rate_max]
+    )
+    return [
+        *origin,
+        v.clock_offset_ms,
+        t0_ms,
+        v.profile.hover_throttle,
+        v.profile.weight_n,
+        *join.offset_enu_m,
+        join.duration_s,
+        *heading,
+        *join.rate_enu_m_s,
+        plan.frame_yaw_rad,
+        1.0,  # frame_given: this log lays its slots out by frame_yaw_rad
+    ]
+
+
+def flight_result(
+    s: Scenario,
+    vehicles: list[FlightVehicle],
+    events: list[Event],
+    tracks: list[Track],
+    plan: MissionPlan,
+    ref_shift: Array,
+    tick_latency_s: deque[float],
+    offset_at_start: dict[str, float],
+    scenario_offset_s: float,
+    outcome: tuple[bool, bool, str],
+) -> FlightResult:
+    """The flight's metrics document (``metrics.json``) and verdict; events gets the
+    oscillation events; outcome: (completed, interrupted, the flight log's path)."""
+    completed, interrupted, tlog_path = outcome
+    names = [v.name for v in vehicles]
+    roles = [v.role for v in vehicles]
+    delays = {v.name: (float(np.median(v.lags)) * 1000.0 if v.lags else None) for v in vehicles}
+    extra = {
+        "flown": "mavlink",
+        "completed": completed,
+        "interrupted": interrupted,
+        "events": [
+            {"t_s": e.t_mission_s, "vehicle": e.vehicle, "what": e.what, "loop_s": e.loop_s} for e in events
+        ],
+        "loop_delay_ms": delays,
+        "prediction": s.flight.prediction,
+        "vehicles_lost": sorted({e.vehicle for e in events if e.what.startswith("lost")}),
+        "tick_latency_ms": _percentiles(tick_latency_s),
+        # each clock against the leader's [ms]: as the mission began and as it ended (drift)
+        "clock_offset_ms": {
+            v.name: {"start": offset_at_start.get(v.name), "end": v.clock_offset_ms} for v in vehicles
+        },
+    }
+    offset = scenario_offset_s
+    extra["scenario_clock_offset_s"] = offset
+    joins = [plan.vehicle_join(v.index) for v in vehicles]
+    doc = metrics_document(
+        s, names, roles, tracks, extra, offset, ref_shift, None, plan.reference, joins, plan.frame_yaw_rad
+    )
+    diverged = any(
+        max(v.get("max_abs_m", [0.0])) > s.metrics.diverge_error_m for v in doc["vehicles"].values()
+    )
+    doc["diverged"] = diverged
+    for v in vehicles:  # a steady mean hides a limit cycle: the tilt-limit share does not
+        what = oscillating_from(doc["vehicles"].get(v.name, {}), s.limits.tilt_limit_share)
+        if what is not None:
+            events.append(Event(doc["duration_s"], v.name, what))
+            doc["events"].append({"t_s": doc["duration_s"], "vehicle": v.name, "what": what})
+    doc["identified"] = {
+        v.name: {"dead_time_s": v.identified.dead_time_s, "time_constant_s": v.identified.time_constant_s}
+        for v in vehicles
+        if v.identified is not None
+    }
+    doc["gains_flown"] = {v.name: _gains_doc(v.loop.gains, v.role) for v in vehicles if v.loop is not None}
+    doc["verdict"] = failure_line([(e.vehicle, e.what) for e in events if e.fails])
+    doc["refused"] = {v.name: dict(v.session.refused) for v in vehicles if v.session.refused}
+    # What each link could not decode (bad CRC, truncated, unknown id): noise on the wire,
+    # counted, never a failure by itself.
+    doc["links"] = {v.name: _link_doc(v.session.link) for v in vehicles}
+    ok = completed and not interrupted and not diverged and not any(e.fails for e in events)
+    return FlightResult(doc, events, completed, interrupted, ok, tlog_path, delays)
+
+
+def _link_doc(link: Link) -> dict[str, int]:
+    return {"received": link.received, "bad": link.bad, "sent": link.sent, "send_errors": link.send_errors}
+
+
+def _gains_doc(g: GainSet, role: str) -> dict[str, list[float]]:
+    """The gains a vehicle flew (``gains: auto`` derives them per vehicle)."""
+    if role == "leader":
+        p = g.position
+        return {"lambda": list(p.lam), "sigma": list(p.sigma), "ks": list(p.ks), "beta": list(p.beta)}
+    f = g.formation
+    return {"mu": list(f.mu), "k": list(f.k), "c": list(f.c), "eps": list(f.eps), "adapt": list(f.adapt)}
+
+
+def _percentiles(samples: deque[float]) -> dict[str, float | int | None]:
+    if not samples:
+        return {"median": None, "p99": None, "max": None, "ticks": 0}
+    x = np.array(samples) * 1000.0
+    return {
+        "median": float(np.median(x)),
+        "p99": float(np.percentile(x, 99)),
+        "max": float(x.max()),
+        "ticks": int(x.size),
     }

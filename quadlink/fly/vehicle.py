@@ -15,20 +15,13 @@ from quadlink.config.scenario import VehicleConfig
 from ..control.gain_rule import ResponseModel
 from ..mavlink.codec import ThrustProfile
 from ..mavlink.session import Session
+from .clock import FleetClock, fleet_time_s
 from .control import BiasObserver, Command, Kinematics, OuterLoop
 from .identify import Identification
+from .states import LOST, WAITING
 from .verdict import ToleranceWatch
 
 Array = NDArray[np.float64]
-
-# What a vehicle is doing, from the flight's side.
-WAITING = "waiting"  # connected, not yet flying our setpoints
-FLYING = "flying"  # in offboard, following our setpoints
-LOST = "lost"  # telemetry older than its timeout: no setpoints
-RELEASED = "released"  # left offboard (pilot, autopilot failsafe): never fought
-HOLDING = "holding"  # told to hold by a formation failsafe
-LANDING = "landing"
-LANDED = "landed"
 
 
 @dataclass
@@ -86,8 +79,12 @@ class FlightVehicle:
     def role(self) -> str:
         return self.cfg.role
 
+    @property
+    def slot(self) -> int:
+        return self.index - 1  # followers are in formation-slot order after the leader
+
     def fleet_time_s(self, stamp_ms: float) -> float:
-        return (stamp_ms - self.clock_offset_ms) * 1e-3
+        return fleet_time_s(stamp_ms, self.clock_offset_ms)
 
     def world_position(self) -> Array | None:
         p = self.session.telemetry.position
@@ -100,3 +97,8 @@ class FlightVehicle:
         if a is None:
             return math.nan
         return math.acos(max(-1.0, min(1.0, math.cos(a.euler_enu_flu[0]) * math.cos(a.euler_enu_flu[1]))))
+
+
+def mission_now(clock: FleetClock, vehicles: list[FlightVehicle]) -> float | None:
+    """The mission's time now: the newest tick of the vehicles not lost (``FleetClock.now``)."""
+    return clock.now(v.kin.t for v in vehicles if v.state != LOST and v.kin is not None)

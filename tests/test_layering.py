@@ -130,3 +130,51 @@ def test_frames_change_only_in_quadlink_frames() -> None:
         "np.diag([1.0, -1.0, -1.0])",
     ]
     assert all(idiom.search(b) for idiom, b in zip(idioms, bad, strict=True))
+
+
+def test_the_flight_core_does_no_io_and_the_status_view_never_reads_the_mission() -> None:
+    """DESIGN.md s2: the fleet clock, the tick planner and the failsafe decisions are pure
+    functions of snapshots (tests/test_failsafe.py runs them without sockets): nothing below
+    them opens a socket, reads a clock or touches a link. The status view draws the snapshot it
+    is handed, never the mission object."""
+    io = (
+        "socket",
+        "select",
+        "time",
+        "threading",
+        "subprocess",
+        "pymavlink",
+        "quadlink.mavlink",
+        "quadlink.logs",
+        "quadlink.fly.io",
+        "quadlink.fly.vehicle",
+        "quadlink.fly.watch",
+        "quadlink.fly.setpoints",
+        "quadlink.fly.mission",
+    )
+    for name in ("clock", "tick", "failsafe", "states"):
+        names = _imports(ROOT / "quadlink" / "fly" / f"{name}.py")
+        bad = [n for n in names if any(n == x or n.startswith(x + ".") for x in io)]
+        assert not bad, f"quadlink/fly/{name}.py imports {bad}"
+    assert "quadlink.fly.mission" not in _imports(ROOT / "quadlink" / "fly" / "status.py")
+
+
+def test_no_import_cycle_in_fly() -> None:
+    """Between fly's modules (type-checking imports too): the loop calls down, nothing calls up."""
+    mods = {p.stem: _imports(p) for p in (ROOT / "quadlink" / "fly").glob("*.py")}
+    deps = {
+        m: {n.rsplit(".", 1)[-1] for n in names if n.startswith("quadlink.fly.")} for m, names in mods.items()
+    }
+
+    def reach(start: str) -> set[str]:
+        seen: set[str] = set()
+        todo = list(deps.get(start, ()))
+        while todo:
+            m = todo.pop()
+            if m not in seen:
+                seen.add(m)
+                todo += deps.get(m, ())
+        return seen
+
+    cycles = [m for m in deps if m in reach(m)]
+    assert not cycles, f"import cycles through {sorted(cycles)}"

@@ -129,7 +129,7 @@ def _load_flight_config(path: str, duration: float | None) -> Any:
 
 
 def _run_check(args: argparse.Namespace) -> int:
-    from quadlink.fly.preflight import formation_checks
+    from quadlink.fly.checks import formation_checks
 
     scenario, keys = _load_flight_config(args.config, None)
     checks = formation_checks(scenario)
@@ -156,7 +156,7 @@ def _run_fly(args: argparse.Namespace) -> int:
     import threading
 
     from quadlink.fly import embedded
-    from quadlink.fly.run import Flight
+    from quadlink.fly.mission import Mission
     from quadlink.logs.tlog_writer import TlogWriter
     from quadlink.report.metrics import format_table, summary_rows
 
@@ -174,7 +174,7 @@ def _run_fly(args: argparse.Namespace) -> int:
     log = (lambda text: None) if args.quiet else (lambda text: print(text, file=sys.stderr, flush=True))
     tlog = TlogWriter(out / "flight.tlog")
     fleet = None
-    flight: Flight | None = None
+    flight: Mission | None = None
     signals_seen: list[int] = []
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -207,7 +207,7 @@ def _run_fly(args: argparse.Namespace) -> int:
             from sitl_mock.personalities import true_hover
 
             hover = true_hover(scenario.flight.sim.personality, scenario.attitude.loop)
-        flight = Flight(
+        flight = Mission(
             scenario, urls, tlog, log, embedded=fleet is not None, known_hover=hover, keys=keys.by_vehicle
         )
         result = flight.run()

@@ -229,3 +229,51 @@ def test_onboard_logs_read_snapshots_not_the_fleet() -> None:
                 names.update(".".join([*module, a.name]) for a in node.names)  # the module or a name in it
         bad = [n for n in names if n.startswith("sitl_mock") and not n.startswith(allowed)]
         assert not bad, f"{path.relative_to(ROOT)} imports {bad}"
+
+
+def test_the_flight_core_does_no_io_and_the_status_view_never_reads_the_mission() -> None:
+    """DESIGN.md s2: the fleet clock, the tick planner and the failsafe decisions are pure
+    functions of snapshots (tests/test_failsafe.py runs them without sockets): nothing below
+    them opens a socket, reads a clock or touches a link. The status view draws the snapshot it
+    is handed, never the mission object."""
+    io = (
+        "socket",
+        "select",
+        "time",
+        "threading",
+        "subprocess",
+        "pymavlink",
+        "quadlink.mavlink",
+        "quadlink.logs",
+        "quadlink.fly.io",
+        "quadlink.fly.vehicle",
+        "quadlink.fly.watch",
+        "quadlink.fly.setpoints",
+        "quadlink.fly.mission",
+    )
+    for name in ("clock", "tick", "failsafe", "states"):
+        names = _imports(ROOT / "quadlink" / "fly" / f"{name}.py")
+        bad = [n for n in names if any(n == x or n.startswith(x + ".") for x in io)]
+        assert not bad, f"quadlink/fly/{name}.py imports {bad}"
+    assert "quadlink.fly.mission" not in _imports(ROOT / "quadlink" / "fly" / "status.py")
+
+
+def test_no_import_cycle_in_fly() -> None:
+    """Between fly's modules (type-checking imports too): the loop calls down, nothing calls up."""
+    mods = {p.stem: _imports(p) for p in (ROOT / "quadlink" / "fly").glob("*.py")}
+    deps = {
+        m: {n.rsplit(".", 1)[-1] for n in names if n.startswith("quadlink.fly.")} for m, names in mods.items()
+    }
+
+    def reach(start: str) -> set[str]:
+        seen: set[str] = set()
+        todo = list(deps.get(start, ()))
+        while todo:
+            m = todo.pop()
+            if m not in seen:
+                seen.add(m)
+                todo += deps.get(m, ())
+        return seen
+
+    cycles = [m for m in deps if m in reach(m)]
+    assert not cycles, f"import cycles through {sorted(cycles)}"

@@ -21,7 +21,8 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 from sitl_client import PX4_OFFBOARD, Client, quat_ned
 
-from quadlink.cli import build_parser, companion_config
+from quadlink.cli import build_parser
+from quadlink.cli.companion import companion_config
 from quadlink.companion.config import CompanionConfig
 from quadlink.companion.law import (
     COMPANION_250HZ,

@@ -62,7 +62,7 @@ def test_sitl_mock_uses_only_quadlink_control() -> None:
 def test_only_the_composition_root_imports_sitl_mock() -> None:
     """No package cycle: sitl_mock flies quadlink's plant and laws, and quadlink reaches
     sitl_mock only where the command line joins the two."""
-    roots = ("quadlink/cli.py",)
+    roots = ("quadlink/cli/",)
     for mod, names in _modules("quadlink").items():
         if any(n.startswith("sitl_mock") for n in names):
             assert mod.startswith(roots), f"{mod} imports sitl_mock"
@@ -96,7 +96,7 @@ LAYERS: list[tuple[str, ...]] = [
 
 
 def _package(mod: str) -> str | None:
-    """quadlink/fly/run.py -> fly; quadlink/cli.py -> cli; a name quadlink.fly.run -> fly."""
+    """quadlink/fly/run.py -> fly; quadlink/cli/main.py -> cli; a name quadlink.fly.run -> fly."""
     parts = mod.removesuffix(".py").replace("/", ".").split(".")
     return parts[1] if parts[0] == "quadlink" and len(parts) > 1 else None
 

@@ -61,6 +61,13 @@ VEHICLE_KEYS = (
 Window = tuple[float, float]
 
 
+def since(t: float, origin: float) -> float:
+    """Simulated time t on a clock started at ``origin`` [s], to the nanosecond: both are on
+    the physics step's grid, and their difference in floats rounds by how large they are (a
+    window's edge would fall on either side of a tick by how long the pre-flight took)."""
+    return round(t - origin, 9)
+
+
 @dataclass(frozen=True)
 class Faults:
     loss: float = 0.0  # probability a packet is dropped
@@ -240,14 +247,14 @@ class FaultyPipe:
     def rekeyed_at(self, t: float) -> bool:
         """A ``rekey`` fault's time has come (on the cut windows' clock)."""
         r = self.faults.rekey
-        return r is not None and self.cut_origin is not None and t - self.cut_origin >= r
+        return r is not None and self.cut_origin is not None and since(t, self.cut_origin) >= r
 
     def push(self, t: float, data: bytes) -> None:
         f = self.faults
         if not f.active:
             self._put(t, data)
             return
-        cut = self.cut_origin is not None and f.cut_at(t - self.cut_origin)
+        cut = self.cut_origin is not None and f.cut_at(since(t, self.cut_origin))
         if cut or self.rng.random() < f.loss:
             self.dropped += 1
             return

@@ -103,6 +103,8 @@ class Fleet(FleetClock, FleetCommands, FleetTargets):
         self._no_loads = Loads(1e9, z, 0.0, z, np.zeros(0), 0.1, z, z.copy())
         self.loads = cfg.loads or self._no_loads
         self.loads_t0: float | None = 0.0 if cfg.loads_start == "boot" else None
+        self._scenario_step0 = 0  # the physics step the loads' clock starts at (set with loads_t0)
+        self._streams_restart_due = False  # _restart_streams at _scenario_step0
         personality = PERSONALITIES[cfg.personality]()
         self.autopilots = [self._autopilot(i, personality, companion_path) for i in range(n)]
         return personality
@@ -230,9 +232,15 @@ class Fleet(FleetClock, FleetCommands, FleetTargets):
         self.steps += self.steps_per_tick
         self.t = self.steps * self.h
         self.ticks += 1
-        if self.cfg.noise_pos_m or self.cfg.noise_att_rad:
+        if self._streams_restart_due and self.steps >= self._scenario_step0:
+            self._streams_restart_due = False
+            self._restart_streams()
+        if (self.cfg.noise_pos_m or self.cfg.noise_att_rad) and self._scenario_running():
             # One draw per vehicle and tick, whoever reads the estimate (telemetry at any rate,
-            # the onboard log): the noise sequence does not depend on who asks.
+            # the onboard log): the noise sequence does not depend on who asks. It runs on the
+            # scenario's clock, as the loads do: drawn before it, the sequence would shift by
+            # the pre-flight's length, and the report a client plans its mission from (the one
+            # before the start) would carry noise of the pre-flight's.
             self._noise = self.rng.normal(0.0, 1.0, size=(len(self.autopilots), 5))
         if self.onboard is not None:  # before the telemetry, which clears the status texts
             self.onboard.tick(self.snapshot(state=self.onboard.samples(self.ticks)))
@@ -247,9 +255,11 @@ class Fleet(FleetClock, FleetCommands, FleetTargets):
             if all(ap.armed and ap.mode in offboard for ap in self.autopilots):
                 # In lockstep, from the next control boundary: the first telemetry a client
                 # sees with the whole fleet offboard is then the loads' t = 0.
-                period = self.lockstep_every * self.tick_s
-                t0 = (math.floor(self.t / period + 1e-9) + 1) * period if self.cfg.lockstep else self.t
+                every = self.lockstep_every * self.steps_per_tick  # physics steps a period
+                self._scenario_step0 = (self.steps // every + 1) * every if self.cfg.lockstep else self.steps
+                t0 = self._scenario_step0 * self.h
                 self.loads_t0 = t0
+                self._streams_restart_due = True
                 for v in self.links:  # link cuts run on the same scenario clock
                     v.up.cut_origin = v.down.cut_origin = t0
                 self.log(f"sitl-mock: scenario clock starts at t = {t0:.3f} s (the whole fleet is offboard)")
@@ -257,9 +267,27 @@ class Fleet(FleetClock, FleetCommands, FleetTargets):
                     ap.say(6, f"scenario t0 {round(t0 * 1000.0)} ms")
             else:
                 return self._no_loads, 0.0
-        if self.t < self.loads_t0 - 1e-9:
+        if self.steps < self._scenario_step0:
             return self._no_loads, 0.0
-        return self.loads, self.t - self.loads_t0
+        # A count of steps since the start, not a difference of two times: the loads' clock
+        # must not round by how long the pre-flight took
+        return self.loads, (self.steps - self._scenario_step0) * self.h
+
+    def _scenario_running(self) -> bool:
+        return self.loads_t0 is not None and self.steps >= self._scenario_step0
+
+    def _restart_streams(self) -> None:
+        """At the scenario clock's start (a client's whole fleet offboard), what is random or
+        periodic starts afresh, so that the flight from here on depends on the seed alone and
+        not on how many ticks and packets the pre-flight took (their number follows the wall
+        clock until a lockstep client answers): each vehicle's fault pipes draw from new
+        streams of (seed, purpose, vehicle), and the telemetry streams that are not
+        lockstep's are all due now."""
+        seed = self.cfg.seed
+        for i, v in enumerate(self.links):
+            v.up.rng = scenario_rng(seed, UP_STREAM, i)
+            v.down.rng = scenario_rng(seed, DOWN_STREAM, i)
+            v.next_due = dict.fromkeys(v.next_due, self.t)
 
     def _reboot(self, v: VehicleLink) -> None:
         """The autopilot restarts. In the air that means its motors stop: a flight controller
@@ -281,3 +309,14 @@ class Fleet(FleetClock, FleetCommands, FleetTargets):
         v.engaged = False
         v.released_stamp_ms = v.answered_ms = -1
         self.log(f"sitl-mock: vehicle {i} reboots at t = {self.t:.3f} s (back at {v.booting_until:.3f} s)")
+
+
+# What each random stream restarted at the scenario clock's start is for (scenario_rng)
+UP_STREAM, DOWN_STREAM = 1, 2
+_SCENARIO_WORD = 1000  # no vehicle index (scenario.MAX_VEHICLES): apart from the boot streams
+
+
+def scenario_rng(seed: int, purpose: int, vehicle: int) -> np.random.Generator:
+    """A random stream from the scenario clock's start on: from the seed, what it is for and
+    whose alone."""
+    return np.random.default_rng([seed, _SCENARIO_WORD, purpose, vehicle])

@@ -50,6 +50,7 @@ COMPANION_PD = 1
 CRASH_SPEED = 3.0  # m/s: touching down faster than this is a crash
 VEL_KI = 2.0  # 1/s^2: POSITION mode's velocity integral gain
 GROUND_TILT_MAX = 0.8  # rad: the most a vehicle leans on its legs while taking off
+GROUND_HOLD_M = 0.1  # m: a POSITION target this close above the ground is no take-off
 CRASH_TILT = 1.0  # rad: touching down tilted more than this is a crash
 
 
@@ -138,10 +139,14 @@ def _restart_companion(s: FleetState, i: int, g: CompanionGains) -> None:
 
 
 @kernel
-def _position_setpoints(s: FleetState, pg: PositionGains, p: PlantParams, h: float) -> None:
+def _position_setpoints(
+    s: FleetState, pg: PositionGains, p: PlantParams, h: float, idle_on_legs: bool
+) -> None:
     n = s.x.shape[0]
     for i in range(n):
         if s.mode[i] != POSITION:
+            continue
+        if idle_on_legs and _idle_on_legs(s, i):
             continue
         v = np.empty((1, 3))
         for j in range(3):
@@ -161,6 +166,22 @@ def _position_setpoints(s: FleetState, pg: PositionGains, p: PlantParams, h: flo
         eta, u = invert(v_lim, s.yaw_target[i : i + 1])
         s.sp_eta[i] = eta[0]
         s.sp_thrust[i] = u[0]
+
+
+@kernel
+def _idle_on_legs(s: FleetState, i: int) -> bool:
+    """On the ground with no take-off asked for (a hold, a landing's end), the autopilot's own
+    loop idles the motors, level, as PX4's take-off handling and ArduPilot's land detector keep
+    a vehicle until it is asked to climb: holding its weight on its legs instead left the
+    autopilot path's motor lag spun up by however long it had stood armed (the companion path,
+    thrust as commanded, keeps its old ground hold: tests/companion_reference.py)."""
+    if s.landed[i] == 0.0 or s.pos_target[i, 2] > s.ground_z[i] + GROUND_HOLD_M or s.vel_target[i, 2] > 0.0:
+        return False
+    s.sp_eta[i, 0] = 0.0
+    s.sp_eta[i, 1] = 0.0
+    s.sp_eta[i, 2] = s.yaw_target[i]
+    s.sp_thrust[i] = 0.0
+    return True
 
 
 @kernel
@@ -223,7 +244,7 @@ def advance_path(
     t = t0
     companion = path.p.kind == PATH_COMPANION
     for _ in range(steps):
-        _position_setpoints(s, pg, p, h)
+        _position_setpoints(s, pg, p, h, not companion)
         _climb_rate_thrust(s, pg, p)
         thrust = np.empty(n)
         torque = np.empty((n, 3))

@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mav
 
 from . import signing
 from .config import FleetConfig
-from .faults import NONE, FaultyPipe, Tamper
+from .faults import NONE, FaultyPipe, Tamper, since
 from .links import TcpServerLink, UdpLink
 from .streams import ARDUPILOT_RATES, DEFAULT_RATES
 
@@ -135,12 +135,14 @@ class VehicleLink:
         return round((t - self.boot_t) * 1000.0 * (1.0 + self.up.faults.drift * 1e-6))
 
     def clock_ns(self, t: float) -> int:
-        return int((t - self.boot_t) * 1e9 * (1.0 + self.up.faults.drift * 1e-6))
+        # rounded, not truncated: t is on the step grid only to a float's rounding, and a
+        # truncation took a nanosecond off some ticks' TIMESYNC (the loop lag) and not others
+        return round((t - self.boot_t) * 1e9 * (1.0 + self.up.faults.drift * 1e-6))
 
     def scenario_s(self, t: float) -> float | None:
         """t on the faults' clock (the cuts'), None before it starts."""
         origin = self.up.cut_origin
-        return None if origin is None else t - origin
+        return None if origin is None else since(t, origin)
 
     def booting(self, t: float) -> bool:
         return t < self.booting_until

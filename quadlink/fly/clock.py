@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 
@@ -25,6 +26,15 @@ OFFSET_SAMPLES = 64
 # OFFSET_SAMPLES: no one sample moves it.
 OFFSET_TOGETHER_S = 0.005
 OFFSET_NEAR_PERIODS = 0.4
+
+
+def mission_time_s(stamp_ms: Any, clock_offset_ms: float, t0_ms: float) -> Any:
+    """Mission time [s] of a vehicle's stamp (or array of stamps) [ms on its clock]: the
+    milliseconds since the mission's start first, then seconds. Whole milliseconds subtract
+    exactly, so a stamp's mission time depends on how long after the start it is, never on
+    when the start was (seconds of two large times subtracted round by their size: a lockstep
+    flight's first tick came out at -7e-15 s after a longer pre-flight, and its join kicked)."""
+    return (stamp_ms - clock_offset_ms - t0_ms) / 1000.0
 
 
 def fleet_time_s(stamp_ms: float, offset_ms: float) -> float:
@@ -45,7 +55,7 @@ class FleetClock:
         the mission has started)."""
         if self.t0_ms is None:
             return -math.inf
-        return fleet_time_s(stamp_ms, offset_ms) - self.t0_ms * 1e-3
+        return float(mission_time_s(stamp_ms, offset_ms, self.t0_ms))
 
     def now(self, ticks: Iterable[float]) -> float | None:
         """The mission's time now: the newest of the mission times its vehicles not lost

@@ -164,6 +164,9 @@ class Mission:
         preflight.setup_streams(self.io, self._hz, f.preflight_timeout_s, need_home=f.world_frame == "gps")
         found = preflight.read_parameters(self.io, s, f.preflight_timeout_s, self.known_hover)
         preflight.place_in_world(self.io, s, f.preflight_timeout_s, spawn_origins=self.embedded)
+        if self._lockstep:  # a lockstep fleet's first replies are of its free run: seconds, not a link
+            for v in self.vehicles:
+                _keep_newest_lags(v)
         delay = loop_delay_s(s, fleet_lag_s(self.vehicles), self._lockstep)
         for v in self.vehicles:
             assert v.profile is not None
@@ -257,9 +260,10 @@ class Mission:
             return  # _engage decides: ask again, or give up
         lp = self.leader.session.telemetry.position
         assert lp is not None
-        newest = self.leader.fleet_time_s(lp.stamp_ms) * 1000.0
+        newest = lp.stamp_ms - self.leader.clock_offset_ms  # in ms: exact (clock.mission_time_s)
         self.clock.t0_ms = newest if self.leader.session.new_position else newest + self._period_ms
         self.setpoints.start(self._mission_plan())
+        self.setpoints.next_timesync.clear()  # TIMESYNC on the mission's clock: its first tick asks
         for v in self.vehicles:
             assert v.loop is not None
             v.loop.reset(airborne=self.s.flight.start == "takeoff")
@@ -269,12 +273,7 @@ class Mission:
             v.bias.reset()
             if v.kin is not None and v.kin_stamp_ms >= 0:  # re-stamped on the mission clock
                 v.kin.t = self.clock.mission_time(v.kin_stamp_ms, v.clock_offset_ms)
-            # Lags measured while the fleet ran free (before our stream paced it) are not the
-            # loop's: keep only the ones measured while streaming.
-            if len(v.session.lag_samples) > 4:
-                recent = list(v.session.lag_samples)[-4:]
-                v.session.lag_samples.clear()
-                v.session.lag_samples.extend(recent)
+            _keep_newest_lags(v)
             self._log_world(v)
             self._offset_at_start[v.name] = v.clock_offset_ms
         self._log_plan()
@@ -321,13 +320,19 @@ class Mission:
             if self.watch.mission_end_reason:
                 self.log(f"quadlink fly: mission ended early: {self.watch.mission_end_reason}")
                 return False
-            now = self._mission_now()
-            if now is not None and now >= duration:
+            if self._flown_for(duration):
                 return True
             if all(v.state == LOST for v in self.vehicles):
                 self.watch.event(None, "every vehicle lost: ending the mission")
                 return False
         raise KeyboardInterrupt
+
+    def _flown_for(self, duration: float) -> bool:
+        """The mission is over once every vehicle not lost has reported its time past
+        ``duration``: ending at the first one's would keep or drop the others' ticks of that
+        moment by which of their reports happened to be read in the same pass."""
+        alive = [v.kin.t for v in self.vehicles if v.state != LOST and v.kin is not None]
+        return self.clock.t0_ms is not None and bool(alive) and min(alive) >= duration
 
     def _mission_now(self) -> float | None:
         return mission_now(self.clock, self.vehicles)
@@ -388,3 +393,12 @@ class Mission:
             scenario_offset_s(scenario_t0, self.clock.t0_ms),
             (completed, interrupted, str(self.io.tlog.path)),
         )
+
+
+def _keep_newest_lags(v: FlightVehicle, keep: int = 4) -> None:
+    """Lags measured while the fleet ran free (before our stream paced it) are not the loop's:
+    keep only the newest, measured while streaming."""
+    if len(v.session.lag_samples) > keep:
+        recent = list(v.session.lag_samples)[-keep:]
+        v.session.lag_samples.clear()
+        v.session.lag_samples.extend(recent)

@@ -101,7 +101,8 @@ class Requests:
         if m.tc1 == 0 or m.ts1 not in self._timesync_sent:
             return
         self._timesync_sent.pop(m.ts1)
-        lag = (m.tc1 - m.ts1) * 1e-9
+        # against the stamp itself: ts1's nanoseconds only tell our requests apart
+        lag = (m.tc1 - m.ts1 // 1_000_000 * 1_000_000) * 1e-9
         if -0.5 < lag < 5.0:
             self.lag_samples.append(max(0.0, lag))
 

@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from quadlink.config.scenario import Scenario
+from quadlink.fly.clock import mission_time_s
 from quadlink.logs.flightlog import FlightLog, QuadlinkRecords, VehicleLog
 from quadlink.model.frames import geodetic_to_enu
 from quadlink.model.mission import Heading, Join
@@ -131,7 +132,7 @@ def _ticks(m: Member, q: QuadlinkRecords, t0_ms: float) -> None:
     else:
         # flown with ``flight.signals: false``: the mission's setpoints echo the ticks' stamps
         sent = m.log.sent
-        mission = (sent.stamp_ms - m.clock_offset_ms) * 1e-3 - t0_ms * 1e-3 >= -1e-9
+        mission = mission_time_s(sent.stamp_ms, m.clock_offset_ms, t0_ms) >= -1e-9
         seq, stamp, eta = sent.seq[mission], sent.stamp_ms[mission], sent.euler_enu_flu[mission]
         flag = np.zeros(seq.size, dtype=np.int64)
         m.track.flags_known = False
@@ -147,7 +148,7 @@ def _ticks(m: Member, q: QuadlinkRecords, t0_ms: float) -> None:
     jp, ja = jp[rows], ja[rows]
     m.tick_log_t = kin.t_s[jp]
     m.att_rows, m.kin_rows = ja, jp
-    t = (kin.stamp_ms[jp] - m.clock_offset_ms) * 1e-3 - t0_ms * 1e-3
+    t = mission_time_s(kin.stamp_ms[jp], m.clock_offset_ms, t0_ms)
     pos = m.origin_enu + kin.pos_local_enu[jp]
     euler = att.euler_enu_flu[ja]
     tilt = np.arccos(np.clip(np.cos(euler[:, 0]) * np.cos(euler[:, 1]), -1.0, 1.0))

@@ -12,6 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from quadlink.config.scenario import Scenario
+from quadlink.fly.clock import mission_time_s
 from quadlink.fly.record import Track
 from quadlink.logs.flightlog import FlightLog, Kinematic, VehicleLog
 from quadlink.model.mission import Heading, Join, MissionReference
@@ -89,13 +90,13 @@ class RebuiltFlight:
         stamp = np.interp(t, lt, kin.stamp_ms[rows])
         stamp = np.where(t < lt[0], kin.stamp_ms[rows[0]] + (t - lt[0]) * 1e3, stamp)
         stamp = np.where(t > lt[-1], kin.stamp_ms[rows[-1]] + (t - lt[-1]) * 1e3, stamp)
-        return np.asarray((stamp - m.clock_offset_ms) * 1e-3 - self.t0_ms * 1e-3)
+        return np.asarray(mission_time_s(stamp, m.clock_offset_ms, self.t0_ms))
 
     def sample_time(self, m: Member, t_log_s: Array, stamp_ms: Array) -> Array:
         """Samples' times on the tracks' clock: from their own stamps where the flight's clock
         is known (a quadlink log), else from the log's clock."""
         if self.t0_ms is not None and stamp_ms.size and np.all(np.isfinite(stamp_ms)):
-            return np.asarray((stamp_ms - m.clock_offset_ms) * 1e-3 - self.t0_ms * 1e-3)
+            return np.asarray(mission_time_s(stamp_ms, m.clock_offset_ms, self.t0_ms))
         return self.to_track_time(t_log_s, m)
 
 

@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from quadlink.config.scenario import Scenario
+from quadlink.fly.clock import mission_time_s
 from quadlink.fly.control import (
     BiasObserver,
     Command,
@@ -247,7 +248,7 @@ def _leader_kin(f: RebuiltFlight, lead: _State, seq: int) -> Kinematics | None:
     roll, pitch, yaw = (float(x) for x in att.euler_enu_flu[arows[ja]])
     rates = frames.flu_to_frd(att.rates_flu[arows[ja]])
     yaw_rate = float(frames.body_rates_frd_to_euler_rates_enu_flu(roll, pitch, rates)[2])
-    t = (float(kin.stamp_ms[row]) - m.clock_offset_ms) * 1e-3 - f.t0_ms * 1e-3
+    t = float(mission_time_s(float(kin.stamp_ms[row]), m.clock_offset_ms, f.t0_ms))
     pos = m.origin_enu + kin.pos_local_enu[row]
     return Kinematics(t, pos, kin.vel_enu[row].copy(), yaw, yaw_rate, np.zeros(3))
 

@@ -277,3 +277,39 @@ def test_no_import_cycle_in_fly() -> None:
 
     cycles = [m for m in deps if m in reach(m)]
     assert not cycles, f"import cycles through {sorted(cycles)}"
+
+
+def _readme_rows(header: str) -> list[list[str]]:
+    """The rows of the README table whose header line is ``header``, split into cells."""
+    lines = (ROOT / "README.md").read_text().splitlines()
+    start = lines.index(header) + 2
+    rows = []
+    for line in lines[start:]:
+        if not line.startswith("|"):
+            break
+        rows.append([c.strip() for c in line.strip("|").split("|")])
+    return rows
+
+
+def _py_modules(folder: Path) -> set[str]:
+    return {p.stem for p in folder.glob("*.py") if p.stem != "__init__"}
+
+
+def test_the_readme_map_names_every_module_of_the_tree() -> None:
+    import re
+
+    rows = _readme_rows("| package | modules | what it holds |")
+    listed = {r[0].split("`")[1]: set(re.findall(r"`([\w]+)`", r[1])) for r in rows}
+    packages = {"quadlink/": _py_modules(ROOT / "quadlink")} | {
+        f"quadlink/{d.name}/": _py_modules(d)
+        for d in (ROOT / "quadlink").iterdir()
+        if (d / "__init__.py").exists()
+    }
+    assert set(listed) - {"sitl_mock/"} == set(packages), "README map: packages"
+    for pkg, modules in packages.items():
+        assert listed[pkg] == modules, f"README map, {pkg}: {listed[pkg] ^ modules}"
+    files = " ".join(" ".join(r) for r in _readme_rows("| file | what it holds |"))
+    named = set(re.findall(r"(\w+)\.py", files)) | set(re.findall(r"`(\w+)`", files))
+    sitl = _py_modules(ROOT / "sitl_mock") - {"__main__"}
+    assert sitl <= named, f"README's sitl_mock table misses {sitl - named}"
+    assert _py_modules(ROOT / "sitl_mock" / "onboardlog") <= named

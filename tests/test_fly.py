@@ -32,15 +32,17 @@ from tests.flyhelp import (
 )
 
 
-def _assert_paper_figures(doc: dict, peak_limit: float = 0.2, settle_limit: float = 3.0) -> None:
+def _assert_paper_figures(doc: dict) -> None:
+    """README, "The shipped flight configs": leader steady 0.02-0.03 mm, 0.16 m after the 2 N
+    step; followers 94-98 mm after each gust, settled in 0.72-0.78 s (bounds: within 2x)."""
     leader = doc["vehicles"]["leader"]
     assert len(pulse_peaks(doc, 10.0)) == len(pulse_peaks(doc, 60.0)) == 6
-    assert max(leader["steady_mean_abs_m"]) <= 5e-3, leader["steady_mean_abs_m"]
+    assert max(leader["steady_mean_abs_m"]) <= 6e-5, leader["steady_mean_abs_m"]
     step = next(e for e in leader["events"] if e["t_s"] == 50.0)
-    assert step["peak_norm_m"] <= 0.2, step
+    assert 0.08 <= step["peak_norm_m"] <= 0.2, step
     for name, (peak, settle) in {**pulse_peaks(doc, 10.0), **pulse_peaks(doc, 60.0)}.items():
-        assert peak <= peak_limit, (name, peak)
-        assert settle is not None and settle <= settle_limit, (name, settle)
+        assert 0.047 <= peak <= 0.19, (name, peak)
+        assert settle is not None and 0.36 <= settle <= 1.5, (name, settle)
     assert doc["vehicles_lost"] == [] and doc["completed"] and not doc["diverged"]
 
 

@@ -64,10 +64,11 @@ class Expected:
 # sitl_mock's paper attitude RISE at 2 kHz (DESIGN.md s6, "sitl_mock today": 20-32 ms, 0.05 s,
 # 16 %, 0.17 s). Measured here from the moment the changed setpoint leaves: 11-25 ms, 0.050 s,
 # 16-17 %, 0.16-0.17 s; its FOPDT fit 33-35 ms behind 0.018-0.020 s (a least-squares FOPDT
-# puts an overshooting response's dead time late). The dead time's floor is 5 ms, not 10: the
-# setpoint takes effect on the simulator's next 4 ms tick, and the 5 % crossing, interpolated
-# between 100 Hz samples on the response's quadratic start, reads up to a few ms early.
-COMPANION = Expected((5, 50), (0.02, 0.12), (5, 30), (0.08, 0.35), (0.01, 0.08), (0.005, 0.06))
+# puts an overshooting response's dead time late). Bounds: within 2x of the README's 13-22 ms,
+# 0.05 s, 16 % and 0.17 s (the fit is not a README figure). The dead time reads a few ms early
+# at most: the setpoint takes effect on the simulator's next 4 ms tick, and the 5 % crossing is
+# interpolated between 100 Hz samples on the response's quadratic start.
+COMPANION = Expected((6.5, 44), (0.025, 0.10), (8, 30), (0.085, 0.34), (0.01, 0.08), (0.005, 0.06))
 # The real autopilots' rows (DESIGN.md s6) within +-25 % on dead time, rise and settling, and
 # overshoot at most 5 %: what sitl_mock's default attitude path must answer like.
 REAL_ARDUPILOT = Expected((45, 100), (0.225, 0.40), (0, 5), (0.28, 0.51), (0.03, 0.12), (0.09, 0.2))

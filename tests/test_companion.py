@@ -114,8 +114,9 @@ def test_companion_gains_fly_a_roll_step_on_the_plant_at_250_hz_with_a_tick_of_d
         roll, sent = _plant_step(COMPANION_250HZ, COMPANION_TD_R, scale)
         roll = np.degrees(roll)
         settled = roll[int(2.5 * 250) :]  # 2 s after the step
-        assert np.all(np.abs(settled - 10.0) < 0.1), (scale, settled.min(), settled.max())
-        assert roll.max() < 13.0  # overshoot about 2 degrees
+        # README: within 0.005 degree after 2 s (0.0018-0.0049 measured), 2 degrees of overshoot
+        assert np.all(np.abs(settled - 10.0) < 0.01), (scale, settled.min(), settled.max())
+        assert 11.0 < roll.max() < 13.0
         assert np.max(np.abs(sent[int(2.5 * 250) :])) < 0.01  # quiet rotors once settled
 
 

@@ -35,8 +35,6 @@ from .vehicle import ATTITUDE, CLIMB_RATE, IDLE, POSITION, TORQUE
 # MAV_RESULT
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
 
-LAND_SPEED = 0.7  # m/s
-
 
 @dataclass
 class Setpoint:

@@ -6,18 +6,11 @@ by are ``autopilot.Autopilot``'s, their attitude and thrust paths ``sitl_mock.at
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import ClassVar
 
 from .motors import ARDU_HOVER, PX4_HOVER
 
 TAKEOFF_ALT = 2.5  # m, PX4's MIS_TAKEOFF_ALT
-
-
-@dataclass(frozen=True)
-class Mode:
-    name: str
-    custom_mode: int
 
 
 class Personality:

@@ -50,6 +50,7 @@ class Fleet(FleetClock, FleetCommands, FleetTargets):
     def __init__(self, cfg: FleetConfig, log: Callable[[str], None] | None = None) -> None:
         self.cfg = cfg
         self.log = log or (lambda s: print(s, file=sys.stderr))
+        _check_rates(cfg)  # before any port is bound: a refusal leaves nothing open
         personality = self._init_vehicles(cfg)
         self.onboard: OnboardLogs | None = None  # opened last, once the ports are bound
         self._open_links(cfg)
@@ -134,14 +135,7 @@ class Fleet(FleetClock, FleetCommands, FleetTargets):
         self.h = 1.0 / cfg.physics_hz
         self.steps_per_tick = max(1, round(cfg.physics_hz / cfg.tick_hz))
         self.tick_s = self.steps_per_tick * self.h
-        per_tick = cfg.physics_hz / cfg.tick_hz
-        per_period = cfg.tick_hz / cfg.lockstep_hz
-        if not (per_tick >= 1 and per_tick.is_integer() and per_period >= 1 and per_period.is_integer()):
-            raise ValueError(
-                f"physics {cfg.physics_hz:g} Hz, ticks {cfg.tick_hz:g} Hz and lockstep "
-                f"{cfg.lockstep_hz:g} Hz must divide one another evenly"
-            )
-        self.lockstep_every = round(per_period)
+        self.lockstep_every = round(cfg.tick_hz / cfg.lockstep_hz)
         # The estimator's delay: telemetry reports the state this many ticks old (a ring of states).
         delay_s = 0.0 if companion_path else personality.estimator_delay_s
         self._delay_ticks = round(delay_s / self.tick_s)
@@ -320,3 +314,15 @@ def scenario_rng(seed: int, purpose: int, vehicle: int) -> np.random.Generator:
     """A random stream from the scenario clock's start on: from the seed, what it is for and
     whose alone."""
     return np.random.default_rng([seed, _SCENARIO_WORD, purpose, vehicle])
+
+
+def _check_rates(cfg: FleetConfig) -> None:
+    """The physics steps a whole number of times per tick, and a lockstep period is a whole
+    number of ticks. Raises ValueError."""
+    per_tick = cfg.physics_hz / cfg.tick_hz
+    per_period = cfg.tick_hz / cfg.lockstep_hz
+    if not (per_tick >= 1 and per_tick.is_integer() and per_period >= 1 and per_period.is_integer()):
+        raise ValueError(
+            f"physics {cfg.physics_hz:g} Hz, ticks {cfg.tick_hz:g} Hz and lockstep "
+            f"{cfg.lockstep_hz:g} Hz must divide one another evenly"
+        )

@@ -17,8 +17,12 @@ class UdpLink:
 
     def __init__(self, listen: tuple[str, int], remote: tuple[str, int]) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        self.sock.bind(listen)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            self.sock.bind(listen)
+        except OSError:
+            self.sock.close()  # a port taken: nothing of ours left open
+            raise
         self.sock.setblocking(False)
         self.local = self.sock.getsockname()
         self.peers: list[tuple[str, int]] = [remote]
@@ -58,9 +62,13 @@ class TcpServerLink:
 
     def __init__(self, listen: tuple[str, int]) -> None:
         self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.server.bind(listen)
-        self.server.listen(4)
+        try:
+            self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self.server.bind(listen)
+            self.server.listen(4)
+        except OSError:
+            self.server.close()  # a port taken: nothing of ours left open
+            raise
         self.server.setblocking(False)
         self.local = self.server.getsockname()
         self.clients: list[socket.socket] = []

@@ -121,10 +121,13 @@ class VehicleLink:
             # PX4 SITL has two links an instance: the offboard API's (14540 + i) and the
             # ground station's, which every instance sends to 14550 from 18570 + i.
             base = cfg.base_port or 14540
-            self.links = [
-                UdpLink((cfg.host, listen), (cfg.host, remote)),
-                UdpLink((cfg.host, base + 4030 + i), (cfg.host, cfg.gcs_port())),
-            ]
+            offboard = UdpLink((cfg.host, listen), (cfg.host, remote))
+            try:
+                ground = UdpLink((cfg.host, base + 4030 + i), (cfg.host, cfg.gcs_port()))
+            except OSError:
+                offboard.close()  # the fleet releases the vehicles before; this one's first port too
+                raise
+            self.links = [offboard, ground]
             self.endpoint = (
                 f"udp {cfg.host}:{self.links[0].local[1]} -> {cfg.host}:{remote} "
                 f"(ground station link {cfg.host}:{self.links[1].local[1]} -> {cfg.host}:{cfg.gcs_port()})"

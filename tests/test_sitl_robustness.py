@@ -256,3 +256,54 @@ def _command_answered(c: Client, cmd: int, *params: float, tries: int = 6) -> in
         except TimeoutError:
             continue
     return c.command(cmd, *params, timeout=10.0)
+
+
+def _px4_ports(cfg: FleetConfig) -> list[int]:
+    """Every UDP port a PX4 fleet binds: each vehicle's offboard and ground-station links."""
+    base = cfg.base_port or 14540
+    return [p for i in range(cfg.n) for p in (cfg.endpoint_ports(i)[0], base + 4030 + i)]
+
+
+def _all_free(ports: list[int]) -> bool:
+    import socket
+
+    for port in ports:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                return False
+    return True
+
+
+def _refused_closing_its_own(cfg: FleetConfig, error: type[Exception]) -> None:
+    """Fleet(cfg) raises error, having closed what it opened itself: a socket left to the
+    garbage collector says so in a ResourceWarning."""
+    import gc
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ResourceWarning)
+        with pytest.raises(error):
+            Fleet(cfg)
+        gc.collect()
+    unclosed = [w for w in caught if issubclass(w.category, ResourceWarning)]
+    assert not unclosed, [str(w.message) for w in unclosed]
+
+
+def test_a_fleet_refused_leaves_no_port_bound() -> None:
+    """Rates that do not divide are refused before a port is bound, and a port taken by
+    someone else releases every port the fleet had bound already, the failing vehicle's own
+    first one included."""
+    import socket
+
+    base = free_base_port(3)
+    bad = FleetConfig(n=3, base_port=base, lockstep_hz=60.0)
+    _refused_closing_its_own(bad, ValueError)
+    assert _all_free(_px4_ports(bad))
+    cfg = FleetConfig(n=3, base_port=base)
+    taken = base + 4030 + 2  # vehicle 2's ground-station link, bound after its offboard one
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as blocker:
+        blocker.bind(("127.0.0.1", taken))
+        _refused_closing_its_own(cfg, OSError)
+        assert _all_free([p for p in _px4_ports(cfg) if p != taken])

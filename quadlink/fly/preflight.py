@@ -20,7 +20,8 @@ from .checks import Check, grouped, not_ready, px4_params, signing_problem, wher
 from .io import FlightIO
 from .vehicle import FlightVehicle
 
-STREAM_CHECK_S = 0.5  # vehicle seconds of telemetry the stream-rate check looks at
+STREAM_CHECK_S = 1.5  # vehicle seconds of telemetry the stream-rate check looks at (0.5 s read a
+# 20 %-lossy, 50 +- 25 ms link below half its rate in 1 % of checks: 1.5 s, 0.02 %)
 GUID_OPTIONS_THRUST = 8  # ArduPilot: SET_ATTITUDE_TARGET thrust is thrust, not a climb rate
 READY_REPORT_S = 5.0  # wall seconds between the lines saying what the readiness wait waits for
 

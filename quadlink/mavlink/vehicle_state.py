@@ -39,7 +39,7 @@ class Telemetry:
     battery_remaining: int | None = None  # %, -1 or None: not reported
     battery_voltage_v: float | None = None
     landed_state: int | None = None
-    position_stamps: deque[int] = field(default_factory=lambda: deque(maxlen=64))
+    position_stamps: deque[int] = field(default_factory=lambda: deque(maxlen=512))  # 2 s at 250 Hz
     prearm_ok: bool | None = None  # SYS_STATUS's pre-arm check bit; None: not reported
     ekf_flags: int | None = None  # ArduPilot's EKF_STATUS_REPORT flags; None: not reported
 

@@ -130,7 +130,7 @@ def test_a_bad_link_20_percent_loss_50_25_ms_both_ways(tmp_path: Path) -> None:
     judged = ("oscillating: at its tilt limit", "out of tolerance:")
     assert all(e["what"].startswith(judged) for e in doc["events"]), doc["events"]  # no watch
     # the README: about 1 mm or better (0.016 and 1.1 mm measured)
-    # README: 0.5-20 mm in 20 s runs, by which packets the random losses take
+    # README: 1-20 mm in 20 s runs, by which packets the random losses take
     assert doc["vehicles"]["leader"]["steady_mean_norm_m"] <= 0.04
     delays = doc["loop_delay_ms"].values()
     assert all(d is not None and 75.0 < d < 160.0 for d in delays), doc["loop_delay_ms"]

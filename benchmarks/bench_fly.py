@@ -43,6 +43,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -65,6 +66,9 @@ TEMPLATE: dict[str, Any] = {
     "controller": "rise",
     "followers_model": "quadrotor",
     "gains": "paper",
+    # As configs/formation.yaml: the paper's attitude RISE beside each vehicle. Without it the
+    # simulated PX4 flies its own, slower attitude loop, which the paper's gains do not hold.
+    "attitude": "companion",
     "rates": {"outer_hz": OUTER_HZ, "attitude_hz": 2000, "plant_hz": 2000},
     "limits": {
         "max_tilt_deg": 45,
@@ -297,14 +301,23 @@ class _Sample:
 
 
 def fly(
-    case: Case, out: Path, duration_s: float, pins: tuple[int, int] | None, profile: Path | None = None
+    case: Case,
+    out: Path,
+    duration_s: float,
+    pins: tuple[int, int] | None,
+    profile: Path | None = None,
+    extra: Sequence[str] = ("--no-view",),
+    on_stderr: Callable[[str], None] | None = None,
 ) -> Run:
-    """One flight: quadlink fly pinned to pins[0], its simulator to pins[1]; the mission phase
-    (from quadlink's 'mission started' to its landing) is sampled for the CPU columns."""
+    """One flight: quadlink fly pinned to pins[0], its simulator (and any other child) to
+    pins[1]; the mission phase (from quadlink's 'mission started' to its landing) is sampled
+    for the CPU columns. extra: more options for quadlink fly; on_stderr: given its stderr
+    as it comes (bench_view attaches browsers by it)."""
     run = Run(case.label, case.vehicles, case.personality, case.sweep, duration_s=duration_s)
     cmd = [sys.executable]
     cmd += ["-c", PROFILE_WRAPPER, str(profile)] if profile is not None else ["-m", "quadlink"]
     cmd += ["fly", "--config", str(case.config), "--out", str(out), "--duration", f"{duration_s:g}"]
+    cmd += ["--no-report", *extra]  # the flight is measured, not the drawing after it
 
     def pin_to_fly_core() -> None:
         if pins is not None:
@@ -335,7 +348,10 @@ def fly(
                 next_scan = time.monotonic() + (1.0 if pinned else 0.0)  # the simulator found: rarely
             run.preempted = _involuntary_switches(proc.pid, run.preempted)
             cpu_s = _cpu_s(proc.pid, cpu_s)
-            seen = (seen + progress.read())[-4096:]
+            chunk = progress.read()
+            if on_stderr is not None and chunk:
+                on_stderr(chunk.decode(errors="replace"))
+            seen = (seen + chunk)[-4096:]
             text = seen.decode(errors="replace")
             if start is None and MISSION_START in text:
                 start = _Sample(time.perf_counter(), cpu_s, _core_busy_s(core))

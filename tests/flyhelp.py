@@ -35,9 +35,14 @@ def formation_config(tmp: Path, name: str = "flight", **edits: Any) -> Path:
     return path
 
 
-def fly(config: Path, out: Path, duration: float | None = None) -> tuple[int, dict[str, Any]]:
-    """Run ``quadlink fly`` in this process; (exit code, metrics.json or {})."""
+def fly(
+    config: Path, out: Path, duration: float | None = None, report: bool = False
+) -> tuple[int, dict[str, Any]]:
+    """Run ``quadlink fly`` in this process; (exit code, metrics.json or {}). The report after
+    the flight is drawn only when asked (its own tests do): the other tests need the flight."""
     argv = ["fly", "--config", str(config), "--out", str(out), "--quiet"]
+    if not report:
+        argv.append("--no-report")
     if duration is not None:
         argv += ["--duration", f"{duration:g}"]
     code = cli.main(argv)

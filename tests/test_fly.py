@@ -263,6 +263,10 @@ def test_ctrl_c_lands_and_writes_the_metrics(tmp_path: Path) -> None:
     assert "landing" in stderr and "INTERRUPTED" in stdout
     doc = json.loads((out / "metrics.json").read_text())
     assert doc["interrupted"] and not doc["completed"]
+    # the report of the interrupted flight, drawn only once every vehicle had landed
+    assert (out / "report" / "index.html").is_file() and (out / "report" / "errors.png").is_file()
+    assert stderr.index("waiting for them to disarm") < stderr.index("drawing the report")
+    assert f"report {out / 'report' / 'index.html'}" in stdout
     # nothing of the landing is missing from the log: every vehicle told to land, and disarmed
     msgs = read_tlog(out / "flight.tlog")
     assert {m.target_system for m in msgs if m.get_type() == "COMMAND_LONG" and m.command == 21} == set(

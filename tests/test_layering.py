@@ -87,7 +87,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("mavlink",),  # links, codec, modes, session, proxy
     ("logs",),  # the log model, tlog writer and reader, ULog, dataflash
     ("config",),  # schema and loading
-    ("report",),  # metrics, figures, html, progress
+    ("report", "view"),  # metrics, figures, html, progress; the fleet's web view
     ("companion", "fly", "sim"),  # the attitude loop beside a vehicle; quadlink fly; quadlink sim
     ("replay",),  # rebuilds a flight with fly's own record and laws
     ("cli",),  # the composition root
@@ -182,6 +182,22 @@ def test_only_the_mavlink_facing_packages_touch_pymavlink() -> None:
     for mod, names in {**_modules("quadlink"), **_modules("sitl_mock")}.items():
         if any(n.startswith(("pymavlink", "pyulog")) for n in names):
             assert mod.startswith(facing), f"{mod} imports pymavlink"
+
+
+def test_the_web_library_stays_out_of_the_flight_process() -> None:
+    """aiohttp is imported by the view's server alone, and nothing the flight loop imports
+    (its sender, ``view.publisher``, included) reaches it: the server runs in its own process."""
+    for mod, names in {**_modules("quadlink"), **_modules("sitl_mock")}.items():
+        if any(n.startswith("aiohttp") for n in names):
+            assert mod == "quadlink/view/server.py", f"{mod} imports aiohttp"
+    graph = _module_graph()
+    seen, todo = set(), ["quadlink.fly.mission", "quadlink.view.publisher"]
+    while todo:
+        m = todo.pop()
+        if m not in seen:
+            seen.add(m)
+            todo.extend(graph.get(m, ()))
+    assert "quadlink.view.server" not in seen and "quadlink.view.hub" not in seen
 
 
 def test_frames_change_only_in_quadlink_frames() -> None:

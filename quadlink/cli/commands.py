@@ -162,10 +162,17 @@ def _run_fly(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise QuadlinkError(f"--out {out}: cannot create the folder: {exc.strerror or exc}") from None
     print(f"quadlink fly: writing to {out}/", file=sys.stderr)
-    log = (lambda text: None) if args.quiet else (lambda text: print(text, file=sys.stderr, flush=True))
+    view = _live_view(args)
+    if view is not None:
+        from quadlink.fly.live import hello
+
+        view.send(hello(scenario))
+    log = _fly_log(args.quiet, view)
     tlog = TlogWriter(out / "flight.tlog")
     fleet = None
     flight: Mission | None = None
+    result = None
+    report: Path | None = None
     signals_seen: list[int] = []
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -199,31 +206,132 @@ def _run_fly(args: argparse.Namespace) -> int:
 
             hover = true_hover(scenario.flight.sim.personality, scenario.attitude.loop)
         flight = Mission(
-            scenario, urls, tlog, log, embedded=fleet is not None, known_hover=hover, keys=keys.by_vehicle
+            scenario,
+            urls,
+            tlog,
+            log,
+            embedded=fleet is not None,
+            known_hover=hover,
+            keys=keys.by_vehicle,
+            view=view,
         )
         result = flight.run()
     finally:
+        # Landed first (Mission.run), then the log closed, then drawn: the report never
+        # stands between a vehicle and its landing.
         tlog.close()
         if fleet is not None:
             fleet.stop()
         for sig, handler in old.items():
             signal.signal(sig, handler)
+        if result is None:  # the flight raised: whatever it flew is still reported
+            _report_if_flown(args, flight, scenario, out)
+            if view is not None:
+                view.close("flight failed")
+    if view is not None and flight is not None and flight.live is not None:
+        result.metrics["view"] = {
+            **flight.live.figures(),
+            "frames_dropped": view.frames_dropped,
+            "messages_lost": view.lost_messages,
+        }
     write_json(out / "metrics.json", result.metrics)
     print(format_table(summary_rows(result.metrics)))
     for e in result.events:
         print(f"  event t = {e.t_mission_s:.2f} s  {e.vehicle}: {e.what}")
     delays = ", ".join(f"{k} {v:.0f}" if v is not None else f"{k} -" for k, v in result.delays_ms.items())
     print(f"loop delay (TIMESYNC, ms): {delays}")
+    report = _report_if_flown(args, flight, scenario, out)
+    if view is not None:
+        view.close("flight over" if result.ok else "flight not OK")
     verdict = "OK" if result.ok else ("INTERRUPTED" if result.interrupted else "NOT OK")
     why = result.metrics.get("verdict")
     if why and not result.interrupted:
         print(f"NOT OK: {why}")
+    shown = f", report {report}" if report is not None else ""
     print(
-        f"{verdict}: flight log {result.tlog_path} ({tlog.records} records), metrics {out / 'metrics.json'}"
+        f"{verdict}: flight log {result.tlog_path} ({tlog.records} records), "
+        f"metrics {out / 'metrics.json'}{shown}"
     )
     if result.interrupted:
         return EXIT_INTERRUPTED
     return EXIT_OK if result.ok else EXIT_FAILED
+
+
+def _fly_log(quiet: bool, view: Any) -> Any:
+    """The flight's console log: printed (unless quiet) and, with a view, shown there too."""
+    from quadlink.view.messages import log_event
+
+    def log(text: str) -> None:
+        if not quiet:
+            print(text, file=sys.stderr, flush=True)
+        if view is not None:
+            view.send(log_event(text))
+
+    return log
+
+
+def _view_port(value: str) -> int:
+    try:
+        port = int(value)
+    except ValueError:
+        port = -1
+    if not 0 <= port <= 65535:
+        raise QuadlinkError(f"--view: expected a TCP port 0-65535 (0: any free one), got {value!r}")
+    return port
+
+
+def _view_at(args: argparse.Namespace, default_on: bool) -> tuple[str, int, bool] | None:
+    """(host, port, may another port do) of the view the options ask for, or None."""
+    from quadlink.view.sockets import DEFAULT_PORT
+
+    if getattr(args, "no_view", False):
+        return None
+    asked = args.view is not None or args.view_host is not None
+    if not (asked or default_on):
+        return None
+    host = args.view_host or "127.0.0.1"
+    if args.view is None:
+        return host, DEFAULT_PORT, True
+    return host, _view_port(args.view), False
+
+
+def _live_view(args: argparse.Namespace) -> Any:
+    """fly's view, on when asked, or by default when the terminal is interactive."""
+    from quadlink.view.publisher import LiveView
+
+    at = _view_at(args, default_on=sys.stderr.isatty() and not args.quiet)
+    if at is None:
+        return None
+    host, port, any_port = at
+    try:
+        view = LiveView(host, port)
+    except QuadlinkError:
+        if not any_port:
+            raise
+        view = LiveView(host, 0)  # the default port is taken (another flight's view): any other
+    print(f"quadlink fly: view at {view.url}", file=sys.stderr, flush=True)
+    return view
+
+
+def _report_if_flown(args: argparse.Namespace, flight: Any, scenario: Any, out: Path) -> Path | None:
+    """The replay report of a flight that armed anything, into out/report/; None when there
+    was no flight to report or --no-report. A failure to draw is said in one line: the flight's
+    own verdict stands."""
+    from quadlink.replay.command import flight_report
+
+    if args.no_report or flight is None or not any(v.armed_by_us for v in flight.vehicles):
+        return None
+    print("quadlink fly: drawing the report", file=sys.stderr, flush=True)
+    try:
+        index = flight_report(out / "flight.tlog", scenario, out / "report")
+    except KeyboardInterrupt:
+        print("quadlink fly: report interrupted: not written", file=sys.stderr)
+        return None
+    except (QuadlinkError, OSError, ValueError) as exc:
+        print(f"quadlink fly: report not written: {exc}", file=sys.stderr)
+        return None
+    print(f"quadlink fly: report {index}", file=sys.stderr)
+    return index
 
 
 def _run_replay(args: argparse.Namespace) -> int:
@@ -239,4 +347,5 @@ def _run_replay(args: argparse.Namespace) -> int:
         speed=args.speed,
         what_if_path=args.what_if,
         quiet=args.quiet,
+        view_at=(at[0], at[1]) if (at := _view_at(args, default_on=False)) is not None else None,
     )

@@ -8,6 +8,7 @@ import sys
 
 from quadlink import __version__
 from quadlink.errors import FlightError, QuadlinkError, one_line
+from quadlink.view.sockets import DEFAULT_PORT as DEFAULT_VIEW_PORT
 
 from .commands import _run_check, _run_fly, _run_replay, _run_sim
 from .companion import _companion_arguments, _run_companion
@@ -49,6 +50,25 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--out", metavar="DIR", help="output folder (default: runs/fly-<time>/)")
     fly.add_argument("--duration", type=float, metavar="S", help="mission length [s] (default: the config's)")
     fly.add_argument("--quiet", action="store_true", help="no progress or status view")
+    fly.add_argument(
+        "--view",
+        nargs="?",
+        const=str(DEFAULT_VIEW_PORT),
+        metavar="PORT",
+        help=f"serve the live fleet view at http://127.0.0.1:PORT/ (default {DEFAULT_VIEW_PORT}; 0: any free "
+        "port); on by default when the terminal is interactive",
+    )
+    fly.add_argument("--no-view", action="store_true", help="no live view")
+    fly.add_argument(
+        "--view-host",
+        metavar="HOST",
+        help="serve the view on HOST (e.g. 0.0.0.0) instead of loopback: it then needs the token printed",
+    )
+    fly.add_argument(
+        "--no-report",
+        action="store_true",
+        help="do not draw the replay report into DIR/report/ after the flight",
+    )
     fly.set_defaults(func=_run_fly)
     rep = sub.add_parser(
         "replay",
@@ -73,6 +93,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--what-if", metavar="GAINS.yaml", help="re-run the controllers with these gains (needs --config)"
     )
     rep.add_argument("--quiet", action="store_true", help="no progress line")
+    rep.add_argument(
+        "--view",
+        nargs="?",
+        const=str(DEFAULT_VIEW_PORT),
+        metavar="PORT",
+        help="serve the log in the fleet view (time slider, play, speed) until Ctrl-C, instead of "
+        f"drawing the figures (default port {DEFAULT_VIEW_PORT}; 0: any free port)",
+    )
+    rep.add_argument("--view-host", metavar="HOST", help="serve the view on HOST instead of loopback (token)")
     rep.set_defaults(func=_run_replay)
     check = sub.add_parser(
         "check",

@@ -34,6 +34,7 @@ from .control import Kinematics
 from .gains import GainNotes, GainPlanner, compile_kernels, fleet_lag_s, loop_delay_s, outer_loop
 from .identifying import InFlightIdentification
 from .io import FlightIO, Log
+from .live import LiveFeed, Sink
 from .plan import MissionPlan, plan_lines, plan_mission, ref_shift
 from .record import FlightResult, Track, flight_result, world_values
 from .setpoints import Setpoints
@@ -47,7 +48,7 @@ from .tick import (
     STREAMING,
     leader_wait_s,
 )
-from .vehicle import FlightVehicle, mission_now
+from .vehicle import FlightVehicle, flight_order, mission_now
 from .watch import Watch
 
 STREAM_BEFORE_OFFBOARD_S = 1.2  # PX4: setpoints must stream > 1 s before OFFBOARD is taken
@@ -67,17 +68,18 @@ class Mission:
         embedded: bool = False,
         known_hover: float | None = None,
         keys: Mapping[str, bytes | None] | None = None,
+        view: Sink | None = None,
     ) -> None:
         """embedded: the vehicles are a sitl_mock fleet started for this flight (origins at
         their spawn points, disturbance events on its scenario clock); known_hover: its true
         hover throttle, used where the config gives none; keys: each vehicle's MAVLink 2
-        signing key (``config.signing_keys``), None or absent: its link is unsigned."""
+        signing key (``config.signing_keys``), None or absent: its link is unsigned; view: where
+        the live view's messages go (``view.publisher.LiveView``), None: no view."""
         self.s = s
         self.embedded = embedded
         self.known_hover = known_hover
         vehicles = []
-        order = [v for v in s.vehicles if v.role == "leader"] + [v for v in s.vehicles if v.role != "leader"]
-        for i, vc in enumerate(order):
+        for i, vc in enumerate(flight_order(s.vehicles)):
             key = (keys or {}).get(vc.name)
             timeout = s.flight.connect_timeout_s
             link = Link(urls[vc.name], tlog, connect_timeout_s=timeout, signing_key=key, link_id=i)
@@ -111,6 +113,7 @@ class Mission:
             s, vehicles, self.io, self.watch, self.tracks, plan, self.clock, self.identification, wait
         )
         self._offset_at_start: dict[str, float] = {}  # each clock's offset [ms] as the mission began
+        self.live = LiveFeed(s, vehicles, self.tracks, view) if view is not None else None
 
     @property
     def stop_requested(self) -> bool:
@@ -277,6 +280,8 @@ class Mission:
             self._log_world(v)
             self._offset_at_start[v.name] = v.clock_offset_ms
         self._log_plan()
+        if self.live is not None:
+            self.live.on_plan(self.plan)
         self.phase = MISSION
 
     def _log_world(self, v: FlightVehicle) -> None:
@@ -366,6 +371,8 @@ class Mission:
         if self.phase == MISSION:
             self.watch.check()
         self.status.maybe_draw(self.phase, self._snapshot)
+        if self.live is not None:
+            self.live.maybe_publish(self.phase, self._mission_now(), self.plan, self.watch.events)
 
     # ------------------------------------------------------------------ the end
     def _snapshot(self) -> Snapshot:

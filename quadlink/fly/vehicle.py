@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -97,6 +98,12 @@ class FlightVehicle:
         if a is None:
             return math.nan
         return math.acos(max(-1.0, min(1.0, math.cos(a.euler_enu_flu[0]) * math.cos(a.euler_enu_flu[1]))))
+
+
+def flight_order(vehicles: Sequence[VehicleConfig]) -> list[VehicleConfig]:
+    """The flight's order of its vehicles: the leader first (index 0), then the followers in
+    formation-slot order (the config's)."""
+    return [v for v in vehicles if v.role == "leader"] + [v for v in vehicles if v.role != "leader"]
 
 
 def mission_now(clock: FleetClock, vehicles: list[FlightVehicle]) -> float | None:

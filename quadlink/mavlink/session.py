@@ -44,6 +44,7 @@ class Session(Requests):
         self.telemetry = Telemetry()
         self.params: dict[str, float] = {}
         self.statustext: deque[str] = deque(maxlen=20)
+        self.statustext_count = 0  # ever received: the newest (count - seen) are new to a reader
         self._pending: list[Pending] = []
         self.new_position = False  # a LOCAL_POSITION_NED with a newer stamp arrived
         self.lag_samples: deque[float] = deque(maxlen=16)  # TIMESYNC loop lag [s]
@@ -278,6 +279,7 @@ class Session(Requests):
         text = m.text if isinstance(m.text, str) else bytes(m.text).decode(errors="replace")
         text = text.rstrip("\x00")
         self.statustext.append(text)
+        self.statustext_count += 1
         if text.startswith("scenario t0 ") and text.endswith(" ms"):  # sitl_mock's scenario clock
             with contextlib.suppress(ValueError):
                 self.scenario_t0_ms = int(text[12:-3])

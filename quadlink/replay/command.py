@@ -40,7 +40,10 @@ def run(
     speed: float = 1.0,
     what_if_path: str | None = None,
     quiet: bool = False,
+    view_at: tuple[str, int] | None = None,
 ) -> int:
+    """view_at: (host, port) to serve the log in the fleet view instead of drawing figures."""
+
     def log(msg: str) -> None:
         print(msg, file=sys.stderr)
 
@@ -86,18 +89,60 @@ def run(
             print(f"  t = {row[0]:>8} s  {row[1]}: {row[2]}: {row[3]}")
         if len(loud) > MAX_TEXT_LINES:
             print(f"  ... and {len(loud) - MAX_TEXT_LINES} more in metrics.json")
+    if view_at is not None:
+        return _serve_view(f, s, doc, view_at, log)
     extra_tables["messages (STATUSTEXT)"] = measure.text_rows(doc)[: MAX_TEXT_ROWS + 1]
     step("quadlink replay: drawing the figures")
-    view = _view(f, s, doc)
+    figures, index = _draw(f, s, doc, out, table, extra_tables)
+    print(f"OK: metrics {out / 'metrics.json'}, {len(figures)} figures, report {index}")
+    return 0
+
+
+def _draw(
+    f: RebuiltFlight,
+    s: Scenario | None,
+    doc: dict[str, Any],
+    out: Path,
+    table: list[list[str]],
+    extra_tables: dict[str, list[list[str]]],
+) -> tuple[list[Path], Path]:
     from quadlink.report.html import write_index
     from quadlink.report.replay_figures import draw
 
+    view = _view(f, s, doc)
     figures = draw(view, out)
     if "what_if" in doc:
         figures.append(out / "whatif.png")
-    index = write_index(out, view, table, figures, extra_tables)
-    print(f"OK: metrics {out / 'metrics.json'}, {len(figures)} figures, report {index}")
-    return 0
+    return figures, write_index(out, view, table, figures, extra_tables)
+
+
+def flight_report(tlog: Path, s: Scenario, out: Path) -> Path:
+    """``quadlink fly``'s report of the flight it just flew: what ``quadlink replay LOG
+    --config`` writes (metrics, figures, index.html) into out, quietly. Its index.html."""
+    flog = read_logs([str(tlog)])
+    f = rebuild(flog, s)
+    doc = measure.metrics(f, s)
+    _make_dir(out)
+    write_json(out / "metrics.json", doc)
+    table = summary_rows(doc) if _has_errors(doc) else track_rows(f)
+    extra_tables = {
+        "link": measure.link_rows(doc),
+        "modes [s]": measure.mode_rows(doc),
+        "messages (STATUSTEXT)": measure.text_rows(doc)[: MAX_TEXT_ROWS + 1],
+    }
+    return _draw(f, s, doc, out, table, extra_tables)[1]
+
+
+def _serve_view(
+    f: RebuiltFlight, s: Scenario | None, doc: dict[str, Any], at: tuple[str, int], log: Log
+) -> int:
+    """``--view``: the log in the fleet view, with a time slider, until Ctrl-C."""
+    from quadlink.view.local import serve_forever
+
+    from .view import view_messages
+
+    messages = view_messages(_view(f, s, doc), f, s, doc)
+    return serve_forever(messages, at, log, "quadlink replay")
 
 
 def _make_dir(out: Path) -> None:

@@ -136,8 +136,10 @@ def main() -> None:
             "p99 [ms]",
             "max [ms]",
             "frames drawn",
+            "frame build med/p99 [ms]",
             "p99 median",
             "vs no view",
+            "error",
         ]
     ]
     with tempfile.TemporaryDirectory(prefix="bench_view_") as tmp_name:
@@ -151,8 +153,12 @@ def main() -> None:
                     out = tmp / f"n{n}-{WAYS.index(way)}-{k}"
                     r = one(case, way, out, args, pins)
                     done[way].append(r)
+                    run = r["run"]
                     print(
-                        f"  {n} vehicles, {way}: p99 {bench_fly._ms(r['run'].p99_ms)} ms {r['error']}",
+                        f"  {n} vehicles, {way}: ticks {run.ticks}, median {bench_fly._ms(run.median_ms)} ms,"
+                        " "
+                        f"p99 {bench_fly._ms(run.p99_ms)} ms, frames drawn {r['frames']}, "
+                        f"frame build {r['build']} ms {r['error']}",
                         flush=True,
                     )
             base = _median_p99(done[WAYS[0]])
@@ -173,15 +179,15 @@ def main() -> None:
                             r["build"],
                             bench_fly._ms(med),
                             change if way != WAYS[0] else "",
+                            r["error"],
                         ]
-                        + ([f"error: {r['error']}"] if r["error"] else [])
                     )
     print()
     bench_fly.print_rows(rows)
 
 
 def _median_p99(runs: list[dict[str, Any]]) -> float | None:
-    p99 = [r["run"].p99_ms for r in runs if r["run"].p99_ms is not None and not r["error"]]
+    p99 = [r["run"].p99_ms for r in runs if r["run"].p99_ms is not None]
     return statistics.median(p99) if p99 else None
 
 

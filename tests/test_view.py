@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import aiohttp
+import numpy as np
 import pytest
 
 from quadlink import cli
@@ -29,9 +30,13 @@ from quadlink.view.sockets import listen
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _frame(t: float | None, x: float = 0.0) -> dict[str, Any]:
-    v = messages.vehicle_entry("leader", pos_enu=[x, 0.0, 1.0], yaw_rad=0.0, error_m=0.01)
-    return messages.frame(t, "mission", [v], [0.0, 0.0, 1.0])
+def _frame(t: float | None, x: float = 0.0) -> bytes:
+    values = np.full((1, len(messages.NUM_COLUMNS)), np.nan)
+    values[0, :3] = [x, 0.0, 1.0]
+    values[0, 7] = 0.01
+    return messages.frame_text(
+        t, "mission", [0.0, 0.0, 1.0], values, ["OFFBOARD"], [True], ["flying"], [None]
+    )
 
 
 def _hello() -> dict[str, Any]:
@@ -47,15 +52,20 @@ def _hello() -> dict[str, Any]:
     }
 
 
-def _put(hub: Hub, msg: dict[str, Any]) -> None:
-    hub.put(messages.encode(msg).decode())
+def _put(hub: Hub, msg: dict[str, Any] | bytes) -> None:
+    hub.put((msg if isinstance(msg, bytes) else messages.encode(msg)).decode())
 
 
 def test_messages_refuse_non_finite_numbers() -> None:
-    v = messages.vehicle_entry("a", pos_enu=[float("nan"), 1.0, float("inf")], yaw_rad=float("-inf"))
-    assert v["p"] == [None, 1.0, None] and v["yaw"] is None
+    """A frame's unknown or non-finite numbers are written null (strict JSON); any other message
+    with one is refused rather than sent."""
+    values = np.array([[np.nan, 1.23456, np.inf, -np.inf, *([0.5] * 9)]])
+    text = messages.frame_text(2.0, "mission", None, values, ["M"], [None], ["flying"], ["a"]).decode()
+    doc = json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in {text}"))
+    assert doc["num"][0][:4] == [None, 1.235, None, None] and doc["t"] == 2.0 and doc["alert"] == ["a"]
+    assert messages.num(float("nan")) is None and messages.vec([float("inf"), 1.0]) == [None, 1.0]
     with pytest.raises(ValueError):
-        messages.encode({"type": "frame", "t": float("nan")})
+        messages.encode({"type": "event", "t": float("nan")})
 
 
 def test_the_history_is_bounded_and_spaced() -> None:
@@ -100,7 +110,36 @@ def test_a_slow_browser_gets_the_newest_frame_and_every_event() -> None:
     events = [m["what"] for m in got if m["type"] == "event"]
     frames = [m for m in got if m["type"] == "frame"]
     assert events == ["e0", "e40", "e80", "e120", "e160"]
-    assert 1 <= len(frames) <= 3 and frames[-1]["v"][0]["p"][0] == 199.0
+    assert 1 <= len(frames) <= 3 and frames[-1]["num"][0][0] == 199.0
+
+
+def test_events_that_come_while_a_send_waits_are_sent_too() -> None:
+    """Every send yields (a real socket's does): 100 events put one at a time while the
+    browser's sends are in flight all reach it, in order."""
+
+    async def run() -> list[str]:
+        hub = Hub()
+        _put(hub, _hello())
+        got: list[str] = []
+
+        async def send(text: str) -> None:
+            msg = json.loads(text)
+            if msg["type"] == "event":
+                got.append(msg["what"])
+            await asyncio.sleep(0.001)
+
+        task = asyncio.ensure_future(hub.serve(Client(send)))
+        for k in range(100):
+            _put(hub, messages.event(None, None, "log", f"e{k}"))
+            await asyncio.sleep(0)
+        for _ in range(400):
+            if len(got) == 100:
+                break
+            await asyncio.sleep(0.002)
+        task.cancel()
+        return got
+
+    assert asyncio.run(run()) == [f"e{k}" for k in range(100)]
 
 
 def _serve(hub: Hub, token: str | None) -> tuple[asyncio.AbstractEventLoop, Any, int]:
@@ -154,6 +193,38 @@ def test_the_server_is_read_only_and_guarded_by_its_token() -> None:
     assert out["ws"] == ["hello", "history", "frame"]
 
 
+def test_another_sites_page_and_a_rebound_name_are_refused() -> None:
+    """On loopback without a token: a websocket opened by another site's page (its Origin) and a
+    request whose Host is not a loopback name (DNS rebinding) get 403; the page's own get in."""
+    hub = Hub()
+    _put(hub, _hello())
+    loop, runner, port = _serve(hub, token=None)
+    base = f"http://127.0.0.1:{port}"
+
+    async def run() -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        async with aiohttp.ClientSession() as http:
+            async with http.get(f"{base}/", headers={"Host": f"evil.example:{port}"}) as r:
+                out["rebound"] = r.status
+            async with http.get(f"{base}/", headers={"Host": f"localhost:{port}"}) as r:
+                out["localhost"] = r.status
+            try:
+                async with http.ws_connect(f"{base}/ws", origin="http://evil.example"):
+                    out["foreign ws"] = 101
+            except aiohttp.WSServerHandshakeError as exc:
+                out["foreign ws"] = exc.status
+            async with http.ws_connect(f"{base}/ws", origin=base) as ws:
+                out["own ws"] = json.loads((await ws.receive(timeout=5)).data)["type"]
+        return out
+
+    try:
+        out = loop.run_until_complete(run())
+    finally:
+        loop.run_until_complete(runner.cleanup())
+        loop.close()
+    assert out == {"rebound": 403, "localhost": 200, "foreign ws": 403, "own ws": "hello"}
+
+
 def _ws_messages(url: str, until: Any, timeout_s: float = 30.0) -> list[dict[str, Any]]:
     async def run() -> list[dict[str, Any]]:
         got: list[dict[str, Any]] = []
@@ -175,13 +246,11 @@ def test_the_live_view_never_blocks_the_flight_and_loses_no_event() -> None:
     try:
         view.send(_hello())
         os.kill(view.proc.pid, signal.SIGSTOP)
-        slowest = 0.0
-        for k in range(20_000):
-            t0 = time.perf_counter()
+        assert view._sock is not None and not view._sock.getblocking()  # a send can never wait
+        for k in range(20_000):  # this returns at all: nothing blocked on the frozen server
             view.send(_frame(k * 0.01, x=k))
             if k % 400 == 0:
                 view.send(messages.event(k * 0.01, "leader", "failsafe", f"e{k // 400}"))
-            slowest = max(slowest, time.perf_counter() - t0)
         assert view.frames_dropped > 0 and view.lost_messages == 0
         os.kill(view.proc.pid, signal.SIGCONT)
         sent = view.frames_sent
@@ -198,8 +267,30 @@ def test_the_live_view_never_blocks_the_flight_and_loses_no_event() -> None:
         os.kill(view.proc.pid, signal.SIGCONT)
         view.close()
     assert view.proc.returncode == 0
-    # A send is a non-blocking socket call: far below a control tick even on a loaded machine.
-    assert slowest < 0.02, slowest
+
+
+def test_an_open_browser_does_not_hold_up_the_end() -> None:
+    """A browser still connected when the flight closes its view: the server sends the end,
+    closes the socket and exits by itself (no SIGTERM), well within the close's wait."""
+    view = LiveView("127.0.0.1", 0)
+    view.send(_hello())
+
+    async def watch() -> list[str]:
+        kinds: list[str] = []
+        async with (
+            aiohttp.ClientSession() as http,
+            http.ws_connect(view.url.replace("http", "ws") + "ws") as ws,
+        ):
+            view.close("test over")  # blocks this loop until the server has gone: fine here
+            async for msg in ws:
+                if msg.type == aiohttp.WSMsgType.TEXT:
+                    kinds.append(json.loads(msg.data)["type"])
+        return kinds
+
+    t0 = time.monotonic()
+    kinds = asyncio.run(watch())
+    assert view.proc.returncode == 0  # it left by itself
+    assert "end" in kinds and time.monotonic() - t0 < 30  # a hang guard, not a timing claim
 
 
 def test_the_server_process_leaves_when_the_flight_dies() -> None:

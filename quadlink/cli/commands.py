@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from quadlink.errors import QuadlinkError
+from quadlink.errors import QuadlinkError, one_line
 from quadlink.report.jsonfile import write_json
 
 from .exits import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK
@@ -225,9 +225,9 @@ def _run_fly(args: argparse.Namespace) -> int:
         for sig, handler in old.items():
             signal.signal(sig, handler)
         if result is None:  # the flight raised: whatever it flew is still reported
-            _report_if_flown(args, flight, scenario, out)
             if view is not None:
                 view.close("flight failed")
+            _report_if_flown(args, flight, scenario, out)
     if view is not None and flight is not None and flight.live is not None:
         result.metrics["view"] = {
             **flight.live.figures(),
@@ -240,9 +240,9 @@ def _run_fly(args: argparse.Namespace) -> int:
         print(f"  event t = {e.t_mission_s:.2f} s  {e.vehicle}: {e.what}")
     delays = ", ".join(f"{k} {v:.0f}" if v is not None else f"{k} -" for k, v in result.delays_ms.items())
     print(f"loop delay (TIMESYNC, ms): {delays}")
-    report = _report_if_flown(args, flight, scenario, out)
     if view is not None:
         view.close("flight over" if result.ok else "flight not OK")
+    report = _report_if_flown(args, flight, scenario, out)
     verdict = "OK" if result.ok else ("INTERRUPTED" if result.interrupted else "NOT OK")
     why = result.metrics.get("verdict")
     if why and not result.interrupted:
@@ -327,8 +327,8 @@ def _report_if_flown(args: argparse.Namespace, flight: Any, scenario: Any, out: 
     except KeyboardInterrupt:
         print("quadlink fly: report interrupted: not written", file=sys.stderr)
         return None
-    except (QuadlinkError, OSError, ValueError) as exc:
-        print(f"quadlink fly: report not written: {exc}", file=sys.stderr)
+    except Exception as exc:  # the flight's verdict stands whatever the drawing did
+        print(f"quadlink fly: report not written: {one_line(exc)}", file=sys.stderr)
         return None
     print(f"quadlink fly: report {index}", file=sys.stderr)
     return index

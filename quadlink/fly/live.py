@@ -36,7 +36,7 @@ ALERTS = {
 
 
 class Sink(Protocol):
-    def send(self, msg: dict[str, Any]) -> None: ...
+    def send(self, msg: dict[str, Any] | bytes) -> None: ...
 
 
 def hello(s: Scenario) -> dict[str, Any]:
@@ -76,6 +76,7 @@ class LiveFeed:
         self._texts_seen = [0] * len(vehicles)
         self._ticks: list[deque[tuple[float, int]]] = [deque() for _ in vehicles]
         self.frames = 0
+        self._last_t: float | None = None
         self.build_s: list[float] = []  # the loop's time per frame: built, encoded, handed over
 
     def on_plan(self, plan: MissionPlan) -> None:
@@ -86,17 +87,38 @@ class LiveFeed:
         self.sink.send({"type": "plan", "ref": path})
 
     def maybe_publish(self, phase: str, now_t: float | None, plan: MissionPlan, events: list[Event]) -> None:
+        """Every new event now, and a frame if one is due. now_t: the mission's time (None
+        before it; once it ran, a fleet all lost keeps the last time it had, so that the page
+        shows them lost)."""
         self._events(events)
         wall = time.monotonic()
         if wall < self._next:
             return
+        self.publish(phase, now_t, plan, wall)
+
+    def publish(self, phase: str, now_t: float | None, plan: MissionPlan, wall: float | None = None) -> None:
+        """A frame now (``maybe_publish``; the flight's last one, after the landing)."""
+        wall = time.monotonic() if wall is None else wall
         self._next = wall + PERIOD_S
+        if now_t is None:
+            now_t = self._last_t
+        self._last_t = now_t
         self._texts()
         ref = None
         if now_t is not None:
             ref = plan.reference(np.array([now_t])).pos[0] + ref_shift(self.s)
-        rows = [self._vehicle(v, wall) for v in self.vehicles]
-        self.sink.send(messages.frame(now_t, phase, rows, ref))
+        n = len(self.vehicles)
+        num = np.full((n, len(messages.NUM_COLUMNS)), np.nan)
+        armed: list[bool | None] = []
+        alerts: list[str | None] = []
+        for i, v in enumerate(self.vehicles):
+            hb = v.session.heartbeat
+            self._numbers(v, wall, num[i])
+            armed.append(hb.armed if hb is not None else None)
+            alerts.append(self._alert(v, wall))
+        modes = [v.session.mode_name for v in self.vehicles]
+        states = [v.state for v in self.vehicles]
+        self.sink.send(messages.frame_text(now_t, phase, ref, num, modes, armed, states, alerts))
         self.frames += 1
         if len(self.build_s) < 100_000:
             self.build_s.append(time.monotonic() - wall)
@@ -110,6 +132,11 @@ class LiveFeed:
             "frames": self.frames,
             "build_ms": {"median": pct(50), "p99": pct(99), "max": float(b.max()) if b.size else None},
         }
+
+    def flush(self, phase: str, now_t: float | None, plan: MissionPlan, events: list[Event]) -> None:
+        """At the flight's end: the events the last pass did not see, and the fleet as it ended."""
+        self._events(events)
+        self.publish(phase, now_t, plan)
 
     def _events(self, events: list[Event]) -> None:
         for e in events[self._events_sent :]:
@@ -127,31 +154,27 @@ class LiveFeed:
                 self.sink.send(messages.event(None, v.name, "text", text))
             self._texts_seen[i] = n
 
-    def _vehicle(self, v: FlightVehicle, wall: float) -> dict[str, Any]:
+    def _numbers(self, v: FlightVehicle, wall: float, row: np.ndarray) -> None:
+        """v's row of the frame (``messages.NUM_COLUMNS``); what is unknown stays NaN."""
         t = v.session.telemetry
         k, err = v.kin, self.tracks[v.index].last_err
         pos = v.world_position()
-        desired = k.pos + err if k is not None and err is not None else None
-        yaw = float(t.attitude.euler_enu_flu[2]) if t.attitude is not None else None
-        hb = v.session.heartbeat
-        return messages.vehicle_entry(
-            v.name,
-            pos_enu=pos,
-            yaw_rad=yaw,
-            desired_enu=desired,
-            error_m=float(np.linalg.norm(err)) if err is not None else None,
-            tilt_rad=v.tilt_rad(),
-            mode=v.session.mode_name,
-            armed=hb.armed if hb is not None else None,
-            state=v.state,
-            link_age_s=wall - t.position_wall if t.position_wall > 0 else None,
-            rx_hz=t.position_rate_hz(),
-            sp_hz=self._sp_rate(v),
-            battery_pct=t.battery_remaining
-            if t.battery_remaining is not None and t.battery_remaining >= 0
-            else None,
-            alert=self._alert(v, wall),
-        )
+        if pos is not None:
+            row[0:3] = pos
+        if t.attitude is not None:
+            row[3] = t.attitude.euler_enu_flu[2]
+            row[8] = v.tilt_rad()
+        if k is not None and err is not None:
+            row[4:7] = k.pos + err
+            row[7] = math.sqrt(float(err @ err))
+        if t.position_wall > 0:
+            row[9] = wall - t.position_wall
+        row[10] = t.position_rate_hz()
+        sp = self._sp_rate(v)
+        if sp is not None:
+            row[11] = sp
+        if t.battery_remaining is not None and t.battery_remaining >= 0:
+            row[12] = t.battery_remaining
 
     def _sp_rate(self, v: FlightVehicle) -> float | None:
         """Setpoints a second of mission time, over the last RATE_WINDOW_S."""

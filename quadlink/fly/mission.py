@@ -155,6 +155,7 @@ class Mission:
                     None, f"interrupted while landing; still flying: {', '.join(v.name for v in still)}"
                 )
             self.status.close()
+            self._publish(final=True)
             for v in self.vehicles:
                 v.session.link.close()
         return self._result(completed, interrupted)
@@ -371,8 +372,21 @@ class Mission:
         if self.phase == MISSION:
             self.watch.check()
         self.status.maybe_draw(self.phase, self._snapshot)
-        if self.live is not None:
-            self.live.maybe_publish(self.phase, self._mission_now(), self.plan, self.watch.events)
+        self._publish(final=False)
+
+    def _publish(self, final: bool) -> None:
+        """The live view's turn. It may never stop the flight or its landing: a view that fails
+        is turned off, with one warning."""
+        if self.live is None:
+            return
+        try:
+            if final:
+                self.live.flush(self.phase, self._mission_now(), self.plan, self.watch.events)
+            else:
+                self.live.maybe_publish(self.phase, self._mission_now(), self.plan, self.watch.events)
+        except Exception as exc:
+            self.live = None
+            self.log(f"quadlink fly: warning: live view stopped: {type(exc).__name__}: {exc}")
 
     # ------------------------------------------------------------------ the end
     def _snapshot(self) -> Snapshot:

@@ -7,7 +7,6 @@ link age is how old that sample is, the rates count the samples of the second be
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -27,9 +26,10 @@ STALE_S = 0.5
 
 def view_messages(
     view: Replay, f: RebuiltFlight, s: Scenario | None, doc: dict[str, Any]
-) -> list[dict[str, Any]]:
+) -> list[dict[str, Any] | bytes]:
+    """The hello, the path, every frame (encoded: ``messages.frame_text``) and the events."""
     grid = _grid(view.vehicles)
-    out: list[dict[str, Any]] = [_hello(view, s, grid)]
+    out: list[dict[str, Any] | bytes] = [_hello(view, s, grid)]
     ref = _reference(f, s, grid)
     if ref is not None:
         step = max(1, grid.size // 400)
@@ -40,11 +40,21 @@ def view_messages(
             }
         )
     cols = [_columns(v, grid) for v in view.vehicles]
-    frames = []
-    for i, t in enumerate(grid):
-        rows = [c[i] for c in cols]
-        frames.append(messages.frame(float(t), "replay", rows, ref[i] if ref is not None else None))
-    out.append({"type": "history", "frames": frames})
+    num = np.stack([c[0] for c in cols], axis=1) if cols else np.zeros((grid.size, 0, 13))
+    for k, t in enumerate(grid):
+        texts = [(c[1][k], c[2][k], c[3][k]) for c in cols]
+        out.append(
+            messages.frame_text(
+                float(t),
+                "replay",
+                ref[k] if ref is not None else None,
+                num[k],
+                [m for m, _, _ in texts],
+                [None] * len(cols),  # a log says armed only in heartbeats: not drawn per frame
+                [st for _, st, _ in texts],
+                [a for _, _, a in texts],
+            )
+        )
     out.extend(_events(doc))
     return out
 
@@ -88,9 +98,14 @@ def _reference(f: RebuiltFlight, s: Scenario | None, grid: np.ndarray) -> np.nda
     return np.asarray(f.reference(s)(grid).pos + shift)
 
 
+def _newest(t: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """Index of the newest sample at or before each grid time; -1 before the first."""
+    return np.searchsorted(t, grid, side="right") - 1
+
+
 def _prior(t: np.ndarray, grid: np.ndarray) -> np.ndarray:
-    """Index of the newest sample at or before each grid time; -1 where none is recent."""
-    i = np.searchsorted(t, grid, side="right") - 1
+    """``_newest``, and -1 where that sample is older than GAP_S."""
+    i = _newest(t, grid)
     ok = i >= 0
     ok[ok] = grid[ok] - t[i[ok]] <= GAP_S
     return np.where(ok, i, -1)
@@ -102,36 +117,32 @@ def _rate(t: np.ndarray, grid: np.ndarray) -> np.ndarray:
     ) / RATE_WINDOW_S
 
 
-def _columns(v: VehicleTrack, grid: np.ndarray) -> list[dict[str, Any]]:
+def _columns(v: VehicleTrack, grid: np.ndarray) -> tuple[np.ndarray, list[str], list[str], list[str | None]]:
+    """v at every grid time: its numbers (grid, NUM_COLUMNS), and its mode, state and alert."""
+    num = np.full((grid.size, len(messages.NUM_COLUMNS)), np.nan)
     ip, ia, ie = _prior(v.t, grid), _prior(v.att_t, grid), _prior(v.err_t, grid)
-    rx, sp = _rate(v.t, grid), _rate(v.sp_t, grid)
+    last = _newest(v.t, grid)  # the age counts from it, however old: a silent vehicle stays red
+    has_p, has_a, has_e = ip >= 0, ia >= 0, (ie >= 0) & (ip >= 0)
+    num[has_p, 0:3] = v.pos_enu[ip[has_p]]
+    eul = v.euler[ia[has_a]]
+    num[has_a, 3] = eul[:, 2]
+    num[has_a, 8] = np.arccos(np.clip(np.cos(eul[:, 0]) * np.cos(eul[:, 1]), -1.0, 1.0))
+    err = v.err[ie[has_e]]
+    num[has_e, 4:7] = v.pos_enu[ip[has_e]] + err
+    num[has_e, 7] = np.linalg.norm(err, axis=1)
+    heard = last >= 0
+    age = np.full(grid.size, np.nan)
+    age[heard] = grid[heard] - v.t[last[heard]]
+    num[:, 9] = age
+    num[:, 10], num[:, 11] = _rate(v.t, grid), _rate(v.sp_t, grid)
     mode_t = np.array([t for t, _ in v.modes], dtype=np.float64)
     im = np.searchsorted(mode_t, grid, side="right") - 1
-    rows = []
-    for k, g in enumerate(grid):
-        pos = v.pos_enu[ip[k]] if ip[k] >= 0 else None
-        err = v.err[ie[k]] if ie[k] >= 0 else None
-        eul = v.euler[ia[k]] if ia[k] >= 0 else None
-        age = float(g - v.t[ip[k]]) if ip[k] >= 0 else None
-        rows.append(
-            messages.vehicle_entry(
-                v.name,
-                pos_enu=pos,
-                yaw_rad=float(eul[2]) if eul is not None else None,
-                desired_enu=pos + err if pos is not None and err is not None else None,
-                error_m=float(np.linalg.norm(err)) if err is not None else None,
-                tilt_rad=math.acos(max(-1.0, min(1.0, math.cos(eul[0]) * math.cos(eul[1]))))
-                if eul is not None
-                else None,
-                mode=v.modes[im[k]][1] if im[k] >= 0 else "",
-                state="flying" if pos is not None else "no data",
-                link_age_s=age,
-                rx_hz=float(rx[k]),
-                sp_hz=float(sp[k]),
-                alert=f"no telemetry for {age:.1f} s" if age is not None and age > STALE_S else None,
-            )
-        )
-    return rows
+    modes = [v.modes[i][1] if i >= 0 else "" for i in im]
+    states = [
+        "flying" if p else ("silent" if h else "no data yet") for p, h in zip(has_p, heard, strict=True)
+    ]
+    alerts = [f"no telemetry for {a:.1f} s" if a > STALE_S else None for a in age]  # NaN > x: False
+    return num, modes, states, alerts
 
 
 def _events(doc: dict[str, Any]) -> list[dict[str, Any]]:

@@ -12,6 +12,7 @@ from collections.abc import Awaitable, Callable
 HISTORY_S = 70.0  # a reload catches up this much mission time (the page plots 60 s)
 HISTORY_EVERY_S = 0.1  # ... at this spacing
 MAX_EVENTS = 5000  # a flood of events keeps the newest
+CLOCK_RESET_S = 1.0  # mission time this far back is a new clock, not a vehicle dropping out
 
 
 class Client:
@@ -72,8 +73,10 @@ class Hub:
         if t is None:
             return
         h = self.history
-        if h and t < h[-1][0]:  # a new mission clock (never in one flight): start again
+        if h and t < h[-1][0] - CLOCK_RESET_S:  # a new mission clock (never in one flight)
             h.clear()
+        while h and h[-1][0] > t:  # the newest vehicle left: time steps back a little
+            h.pop()
         if not h or t - h[-1][0] >= self.every_s:
             h.append((t, text))
         while h and h[-1][0] - h[0][0] > self.history_s:
@@ -111,10 +114,13 @@ class Hub:
         if self.plan is not None and client.plan_sent is not self.plan:
             client.plan_sent = self.plan
             await client.send(self.plan)
-        first = len(self.events) - (self.events_total - client.events_sent)
-        for text in list(self.events)[max(first, 0) :]:
+        # One event at a time, the cursor moved after each: more may come while a send waits.
+        while client.events_sent < self.events_total:
+            kept_from = self.events_total - len(self.events)
+            client.events_sent = max(client.events_sent, kept_from)  # older ones were dropped
+            text = self.events[client.events_sent - kept_from]
+            client.events_sent += 1
             await client.send(text)
-        client.events_sent = self.events_total
         if self.latest is not None and client.frame_seen != self.frames_in:
             client.frame_seen = self.frames_in
             await client.send(self.latest)

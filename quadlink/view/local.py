@@ -16,7 +16,7 @@ from .sockets import listen, token_for, url_for
 
 
 def serve_forever(
-    messages: Iterable[dict[str, Any]], at: tuple[str, int], log: Callable[[str], None], who: str
+    messages: Iterable[dict[str, Any] | bytes], at: tuple[str, int], log: Callable[[str], None], who: str
 ) -> int:
     host, port = at
     try:
@@ -26,7 +26,7 @@ def serve_forever(
     token = token_for(host)
     hub = Hub(history_s=math.inf, every_s=0.0)
     for m in messages:
-        hub.put(encode(m).decode())
+        hub.put((m if isinstance(m, bytes) else encode(m)).decode())
     url = url_for(host, int(sock.getsockname()[1]), token)
     log(f"{who}: view at {url} (Ctrl-C to stop)")
 

@@ -6,8 +6,10 @@
   the minimum separation ``sep`` [m].
 - ``plan``: the leader's reference path (``ref``: a list of ``[t, x, y, z]``), once known.
 - ``frame``: the fleet at one moment: mission time ``t`` [s] (null before the mission),
-  ``phase``, the reference point ``ref`` ``[x, y, z]``, and ``v``: one object a vehicle, in the
-  hello's order (``vehicle_entry``).
+  ``phase``, the reference point ``ref`` ``[x, y, z]``, and one row a vehicle in the hello's
+  order: ``num`` (the numbers of ``NUM_COLUMNS``, null where unknown), ``mode``, ``armed``,
+  ``state`` and ``alert`` (its failsafe or lost state in words, null when well). Columns, so
+  that the numbers of a whole fleet are rounded and written in one call (``frame_text``).
 - ``event``: ``t`` [s] or null, ``vehicle`` (or null), ``kind`` (``failsafe``, ``event``,
   ``warning``, ``text``, ``log``) and ``what``.
 - ``history``: ``frames``, a list of frames (a reload's catch-up, or a replay's whole flight).
@@ -21,6 +23,8 @@ import json
 import math
 from collections.abc import Iterable
 from typing import Any
+
+import numpy as np
 
 EVENT_KINDS = ("failsafe", "event", "warning", "text", "log")
 
@@ -44,46 +48,50 @@ def path_point(t: float, p: Iterable[float]) -> list[float | None]:
     return [num(t, 2), *(num(c, 2) for c in p)]
 
 
-def vehicle_entry(
-    name: str,
-    *,
-    pos_enu: Iterable[float] | None,
-    yaw_rad: float | None,
-    desired_enu: Iterable[float] | None = None,
-    error_m: float | None = None,
-    tilt_rad: float | None = None,
-    mode: str = "",
-    armed: bool | None = None,
-    state: str = "",
-    link_age_s: float | None = None,
-    rx_hz: float | None = None,
-    sp_hz: float | None = None,
-    battery_pct: float | None = None,
-    alert: str | None = None,
-) -> dict[str, Any]:
-    """One vehicle in a frame; alert: its failsafe or lost state in words, None when well."""
-    return {
-        "n": name,
-        "p": vec(pos_enu),
-        "yaw": num(yaw_rad),
-        "d": vec(desired_enu),
-        "e": num(error_m, 4),
-        "tilt": num(tilt_rad),
-        "mode": mode,
-        "armed": armed,
-        "state": state,
-        "age": num(link_age_s),
-        "rx": num(rx_hz, 1),
-        "sp": num(sp_hz, 1),
-        "bat": num(battery_pct, 0),
-        "alert": alert,
-    }
+NUM_COLUMNS = (
+    "x",  # world ENU position [m]
+    "y",
+    "z",
+    "yaw",  # [rad], ENU (0: east, counter-clockwise)
+    "dx",  # where it should be (its slot; the leader's reference) [m]
+    "dy",
+    "dz",
+    "e",  # |error| [m]
+    "tilt",  # [rad]
+    "age",  # link age: wall time since its newest position [s]
+    "rx",  # positions received a second of its own time
+    "sp",  # setpoints sent a second of mission time
+    "bat",  # battery [%]
+)
+_DIGITS = (3, 3, 3, 3, 3, 3, 3, 4, 3, 3, 1, 1, 0)
 
 
-def frame(
-    t: float | None, phase: str, vehicles: list[dict[str, Any]], ref_enu: Iterable[float] | None
-) -> dict[str, Any]:
-    return {"type": "frame", "t": num(t), "phase": phase, "ref": vec(ref_enu), "v": vehicles}
+def frame_text(
+    t: float | None,
+    phase: str,
+    ref_enu: Iterable[float] | None,
+    values: np.ndarray,
+    mode: list[str],
+    armed: list[bool | None],
+    state: list[str],
+    alert: list[str | None],
+) -> bytes:
+    """A frame, encoded. values: (vehicles, len(NUM_COLUMNS)), NaN where unknown: written null."""
+    rounded = np.empty_like(values)
+    for j, d in enumerate(_DIGITS):
+        rounded[:, j] = np.round(values[:, j], d)
+    # json writes a non-finite float as NaN/Infinity; the page gets null (strict JSON)
+    cols = json.dumps(rounded.tolist(), separators=(",", ":"))
+    cols = cols.replace("-Infinity", "null").replace("Infinity", "null").replace("NaN", "null")
+    head = json.dumps(
+        {"type": "frame", "t": num(t), "phase": phase, "ref": vec(ref_enu)},
+        allow_nan=False,
+        separators=(",", ":"),
+    )
+    tail = json.dumps(
+        {"mode": mode, "armed": armed, "state": state, "alert": alert}, allow_nan=False, separators=(",", ":")
+    )
+    return (head[:-1] + ',"num":' + cols + "," + tail[1:]).encode()
 
 
 def event(t: float | None, vehicle: str | None, kind: str, what: str) -> dict[str, Any]:

@@ -7,6 +7,7 @@ go first at the next send."""
 
 from __future__ import annotations
 
+import errno
 import os
 import socket
 import subprocess
@@ -67,12 +68,13 @@ class LiveView:
     def alive(self) -> bool:
         return self._sock is not None
 
-    def send(self, msg: dict[str, Any]) -> None:
-        """A frame goes now or never; anything else is kept until it has gone."""
+    def send(self, msg: dict[str, Any] | bytes) -> None:
+        """A frame (bytes: ``messages.frame_text``) goes now or never; any other message is
+        kept until it has gone."""
         if self._sock is None:
             return
-        data = encode(msg)
-        if msg["type"] != "frame":
+        data = msg if isinstance(msg, bytes) else encode(msg)
+        if not isinstance(msg, bytes):
             if len(self._outbox) >= OUTBOX_MAX:
                 self._outbox.popleft()
                 self.lost_messages += 1
@@ -100,7 +102,8 @@ class LiveView:
         except (BlockingIOError, InterruptedError, TimeoutError):
             return False
         except OSError as exc:
-            if exc.errno == 90:  # EMSGSIZE: one message larger than the socket takes
+            if exc.errno == errno.EMSGSIZE:  # one message larger than the socket takes
+                self.lost_messages += 1
                 return True  # dropped: never retried
             self._dead()
             return False

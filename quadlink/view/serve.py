@@ -18,6 +18,7 @@ from .hub import Hub
 from .server import make_app, start
 from .sockets import TOKEN_ENV
 
+NICE = 10  # below the flight loop, should they ever share a core
 LINGER_S = 0.5  # after the flight's end: time for the browsers to be sent the last messages
 
 
@@ -54,6 +55,7 @@ async def _main(listen_fd: int, feed_fd: int, token: str | None) -> None:
 
 def main() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    os.nice(NICE)
     ap = argparse.ArgumentParser(prog="python -m quadlink.view.serve")
     ap.add_argument("--listen-fd", type=int, required=True)
     ap.add_argument("--feed-fd", type=int, required=True)

@@ -18,6 +18,7 @@ from typing import Any
 from aiohttp import WSMsgType, web
 
 from .hub import Client, Hub
+from .sockets import LOOPBACK
 
 STATIC = ("view.js", "view.css")
 COOKIE = "quadlink_view"
@@ -32,10 +33,15 @@ def _asset(name: str) -> bytes:
 def make_app(hub: Hub, token: str | None = None) -> web.Application:
     assets = {name: _asset(name) for name in ("index.html", *STATIC)}
 
+    sockets: set[web.WebSocketResponse] = set()
+
     @web.middleware
     async def guard(request: web.Request, handler: Any) -> web.StreamResponse:
         if request.method not in ("GET", "HEAD"):
             raise web.HTTPMethodNotAllowed(request.method, ["GET"], text="the view is read-only\n")
+        problem = _foreign(request, token is None)
+        if problem:
+            raise web.HTTPForbidden(text=f"{problem}\n")
         if token is not None:
             given = request.query.get("token") or request.cookies.get(COOKIE) or ""
             if not hmac.compare_digest(given.encode(), token.encode()):
@@ -63,22 +69,45 @@ def make_app(hub: Hub, token: str | None = None) -> web.Application:
             await asyncio.wait_for(sock.send_str(text), WS_SEND_TIMEOUT_S)
 
         feeder = asyncio.ensure_future(hub.serve(Client(send)))
+        # A feeder that stopped (a send timed out) closes the socket: the page reconnects
+        # rather than sitting "connected" on a dead feed.
+        feeder.add_done_callback(lambda _f: asyncio.ensure_future(sock.close()))
+        sockets.add(sock)
         try:
             async for msg in sock:  # read-only: whatever comes is dropped
                 if msg.type in (WSMsgType.ERROR, WSMsgType.CLOSE):
                     break
         finally:
+            sockets.discard(sock)
             feeder.cancel()
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await feeder
         return sock
 
+    async def close_all(_app: web.Application) -> None:
+        for sock in list(sockets):
+            await sock.close(message=b"quadlink: the view is stopping")
+
     app = web.Application(middlewares=[guard])
+    app.on_shutdown.append(close_all)
     app.router.add_get("/", page)
     app.router.add_get("/static/{name}", asset)
     app.router.add_get("/ws", ws)
     app.router.add_get("/favicon.ico", _no_icon)
     return app
+
+
+def _foreign(request: web.Request, loopback: bool) -> str:
+    """Why a request that is not the page's own is refused ('' when it is): a websocket opened
+    by another site's page (browsers let any page open one), or, on loopback, a Host that is
+    not a loopback name (a DNS rebinding)."""
+    host = request.host.lower()  # the Host header, host:port
+    if loopback and (request.url.host or "").lower().strip("[]") not in LOOPBACK:
+        return f"this view answers to {', '.join(LOOPBACK)} only"
+    origin = request.headers.get("Origin")
+    if origin is not None and request.path == "/ws" and origin.lower().split("://", 1)[-1] != host:
+        return "a websocket from another site's page"
+    return ""
 
 
 async def _no_icon(_request: web.Request) -> web.Response:
@@ -91,7 +120,7 @@ def _no_cache() -> dict[str, str]:
 
 async def start(app: web.Application, sock: socket.socket) -> web.AppRunner:
     """Serve app on an already bound, listening socket (the caller chose and reported the port)."""
-    runner = web.AppRunner(app, access_log=None, handle_signals=False)
+    runner = web.AppRunner(app, access_log=None, handle_signals=False, shutdown_timeout=1.0)
     await runner.setup()
     await web.SockSite(runner, sock).start()
     return runner

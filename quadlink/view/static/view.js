@@ -50,7 +50,21 @@ function reset(hello) {
   buildLegend(hello);
 }
 
+// messages.NUM_COLUMNS: one row of numbers a vehicle, null where unknown
+function expand(f) {
+  const vs = S.hello ? S.hello.vehicles : [];
+  const xyz = (a, b, c) => (a === null ? null : [a, b, c]);
+  f.v = f.num.map((r, i) => ({
+    n: vs[i] ? vs[i].name : `#${i}`, p: xyz(r[0], r[1], r[2]), yaw: r[3], d: xyz(r[4], r[5], r[6]),
+    e: r[7], tilt: r[8], age: r[9], rx: r[10], sp: r[11], bat: r[12],
+    mode: f.mode[i], armed: f.armed[i], state: f.state[i], alert: f.alert[i],
+  }));
+  delete f.num;
+  return f;
+}
+
 function addFrame(f) {
+  if (f.num) expand(f);
   if (f.t === null || f.t === undefined) { S.pre = f; return; }
   const fr = S.frames;
   if (fr.length && f.t <= fr[fr.length - 1].t) {

@@ -86,7 +86,7 @@ class LiveFeed:
         path = [messages.path_point(ti, p) for ti, p in zip(t, pos, strict=True)]
         self.sink.send({"type": "plan", "ref": path})
 
-    def maybe_publish(self, phase: str, now_t: float | None, plan: MissionPlan, events: list[Event]) -> None:
+    def maybe_publish(self, phase: str, now_t: float | None, events: list[Event]) -> None:
         """Every new event now, and a frame if one is due. now_t: the mission's time (None
         before it; once it ran, a fleet all lost keeps the last time it had, so that the page
         shows them lost)."""
@@ -94,9 +94,9 @@ class LiveFeed:
         wall = time.monotonic()
         if wall < self._next:
             return
-        self.publish(phase, now_t, plan, wall)
+        self.publish(phase, now_t, wall)
 
-    def publish(self, phase: str, now_t: float | None, plan: MissionPlan, wall: float | None = None) -> None:
+    def publish(self, phase: str, now_t: float | None, wall: float | None = None) -> None:
         """A frame now (``maybe_publish``; the flight's last one, after the landing)."""
         wall = time.monotonic() if wall is None else wall
         self._next = wall + PERIOD_S
@@ -104,9 +104,6 @@ class LiveFeed:
             now_t = self._last_t
         self._last_t = now_t
         self._texts()
-        ref = None
-        if now_t is not None:
-            ref = plan.reference(np.array([now_t])).pos[0] + ref_shift(self.s)
         n = len(self.vehicles)
         num = np.full((n, len(messages.NUM_COLUMNS)), np.nan)
         armed: list[bool | None] = []
@@ -118,6 +115,8 @@ class LiveFeed:
             alerts.append(self._alert(v, wall))
         modes = [v.session.mode_name for v in self.vehicles]
         states = [v.state for v in self.vehicles]
+        # The reference point is where the leader's newest tick aimed (the flight computed it)
+        ref = num[0, 4:7] if n and np.all(np.isfinite(num[0, 4:7])) else None
         self.sink.send(messages.frame_text(now_t, phase, ref, num, modes, armed, states, alerts))
         self.frames += 1
         if len(self.build_s) < 100_000:
@@ -133,10 +132,10 @@ class LiveFeed:
             "build_ms": {"median": pct(50), "p99": pct(99), "max": float(b.max()) if b.size else None},
         }
 
-    def flush(self, phase: str, now_t: float | None, plan: MissionPlan, events: list[Event]) -> None:
+    def flush(self, phase: str, now_t: float | None, events: list[Event]) -> None:
         """At the flight's end: the events the last pass did not see, and the fleet as it ended."""
         self._events(events)
-        self.publish(phase, now_t, plan)
+        self.publish(phase, now_t)
 
     def _events(self, events: list[Event]) -> None:
         for e in events[self._events_sent :]:

@@ -381,9 +381,9 @@ class Mission:
             return
         try:
             if final:
-                self.live.flush(self.phase, self._mission_now(), self.plan, self.watch.events)
+                self.live.flush(self.phase, self._mission_now(), self.watch.events)
             else:
-                self.live.maybe_publish(self.phase, self._mission_now(), self.plan, self.watch.events)
+                self.live.maybe_publish(self.phase, self._mission_now(), self.watch.events)
         except Exception as exc:
             self.live = None
             self.log(f"quadlink fly: warning: live view stopped: {type(exc).__name__}: {exc}")

@@ -64,6 +64,7 @@ NUM_COLUMNS = (
     "bat",  # battery [%]
 )
 _DIGITS = (3, 3, 3, 3, 3, 3, 3, 4, 3, 3, 1, 1, 0)
+_SCALE = 10.0 ** np.array(_DIGITS)
 
 
 def frame_text(
@@ -77,9 +78,7 @@ def frame_text(
     alert: list[str | None],
 ) -> bytes:
     """A frame, encoded. values: (vehicles, len(NUM_COLUMNS)), NaN where unknown: written null."""
-    rounded = np.empty_like(values)
-    for j, d in enumerate(_DIGITS):
-        rounded[:, j] = np.round(values[:, j], d)
+    rounded = np.rint(values * _SCALE) / _SCALE  # one pass for the whole fleet
     # json writes a non-finite float as NaN/Infinity; the page gets null (strict JSON)
     cols = json.dumps(rounded.tolist(), separators=(",", ":"))
     cols = cols.replace("-Infinity", "null").replace("Infinity", "null").replace("NaN", "null")

@@ -46,7 +46,7 @@ def view_messages(
         out.append(
             messages.frame_text(
                 float(t),
-                "replay",
+                ("mission" if t >= 0 else "before the mission") if f.mission_clock else "log",
                 ref[k] if ref is not None else None,
                 num[k],
                 [m for m, _, _ in texts],

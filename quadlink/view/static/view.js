@@ -7,12 +7,13 @@ const TRAIL_S = 10;        // map trails [s of mission time]
 const PLOT_S = 60;         // error plots
 const KEEP_S = 75;         // live frames kept in the page
 const STALE_S = 0.5;       // link age drawn as bad
+const DRAW_HZ = 12.5;      // redraws a second at most (>= 10 Hz, the view's promise)
 const COLORS = ["#d81b60", "#1e88e5", "#43a047", "#fb8c00", "#8e24aa", "#00897b", "#6d4c41",
   "#3949ab", "#c0ca33", "#f4511e", "#546e7a", "#5e35b1"];
 
 const S = {
   hello: null, plan: null, frames: [], pre: null, events: [], ended: null,
-  replayT: 0, playing: false, speed: 1, dirty: true, lastTick: null, bounds: null,
+  replayT: 0, playing: false, speed: 1, dirty: true, lastTick: null, bounds: null, drawn: -1e9,
 };
 window.quadlinkView = S;  // for tests and the curious: the page's whole state
 
@@ -361,7 +362,9 @@ function tick(now) {
   }
   S.lastTick = now;
   requestAnimationFrame(tick);  // first: a drawing error must not stop the loop
-  if (S.dirty) { S.dirty = false; render(); }
+  // At most DRAW_HZ: the frames come at 20 Hz, and a browser beside the flight (the same
+  // laptop) should take as little of the machine as the view needs.
+  if (S.dirty && now - S.drawn >= 1000 / DRAW_HZ) { S.dirty = false; S.drawn = now; render(); }
 }
 
 function setPlaying(on) {

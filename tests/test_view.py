@@ -287,10 +287,9 @@ def test_an_open_browser_does_not_hold_up_the_end() -> None:
                     kinds.append(json.loads(msg.data)["type"])
         return kinds
 
-    t0 = time.monotonic()
     kinds = asyncio.run(watch())
-    assert view.proc.returncode == 0  # it left by itself
-    assert "end" in kinds and time.monotonic() - t0 < 30  # a hang guard, not a timing claim
+    assert view.proc.returncode == 0  # it left by itself, not by close()'s SIGTERM
+    assert kinds[-1] == "end"
 
 
 def test_the_server_process_leaves_when_the_flight_dies() -> None:

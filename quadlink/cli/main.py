@@ -15,6 +15,22 @@ from .companion import _companion_arguments, _run_companion
 from .exits import EXIT_FAILED, EXIT_USAGE
 
 
+def _view_arguments(parser: argparse.ArgumentParser, what: str) -> None:
+    """--view [PORT] and --view-host, the same for fly and replay (cli.commands._view_at)."""
+    parser.add_argument(
+        "--view",
+        nargs="?",
+        const=str(DEFAULT_VIEW_PORT),
+        metavar="PORT",
+        help=f"{what} (default port {DEFAULT_VIEW_PORT}; 0: any free port)",
+    )
+    parser.add_argument(
+        "--view-host",
+        metavar="HOST",
+        help="serve the view on HOST (e.g. 0.0.0.0) instead of loopback: it then needs the token printed",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="quadlink",
@@ -50,20 +66,11 @@ def build_parser() -> argparse.ArgumentParser:
     fly.add_argument("--out", metavar="DIR", help="output folder (default: runs/fly-<time>/)")
     fly.add_argument("--duration", type=float, metavar="S", help="mission length [s] (default: the config's)")
     fly.add_argument("--quiet", action="store_true", help="no progress or status view")
-    fly.add_argument(
-        "--view",
-        nargs="?",
-        const=str(DEFAULT_VIEW_PORT),
-        metavar="PORT",
-        help=f"serve the live fleet view at http://127.0.0.1:PORT/ (default {DEFAULT_VIEW_PORT}; 0: any free "
-        "port); on by default when the terminal is interactive",
+    _view_arguments(
+        fly,
+        "serve the live fleet view at http://127.0.0.1:PORT/; on by default when the terminal is interactive",
     )
     fly.add_argument("--no-view", action="store_true", help="no live view")
-    fly.add_argument(
-        "--view-host",
-        metavar="HOST",
-        help="serve the view on HOST (e.g. 0.0.0.0) instead of loopback: it then needs the token printed",
-    )
     fly.add_argument(
         "--no-report",
         action="store_true",
@@ -93,15 +100,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--what-if", metavar="GAINS.yaml", help="re-run the controllers with these gains (needs --config)"
     )
     rep.add_argument("--quiet", action="store_true", help="no progress line")
-    rep.add_argument(
-        "--view",
-        nargs="?",
-        const=str(DEFAULT_VIEW_PORT),
-        metavar="PORT",
-        help="serve the log in the fleet view (time slider, play, speed) until Ctrl-C, instead of "
-        f"drawing the figures (default port {DEFAULT_VIEW_PORT}; 0: any free port)",
+    _view_arguments(
+        rep, "serve the log in the fleet view (time slider, play, speed) until Ctrl-C, instead of the figures"
     )
-    rep.add_argument("--view-host", metavar="HOST", help="serve the view on HOST instead of loopback (token)")
     rep.set_defaults(func=_run_replay)
     check = sub.add_parser(
         "check",

@@ -228,9 +228,9 @@ def test_the_replay_view_slider_moves_the_vehicles(flown: dict[str, Any], browse
         _wait_mission(page, 3.5)  # playing moves the clock on
         assert page.locator("#play").inner_text() == "Pause"
         page.close()
-        replay.proc.send_signal(signal.SIGINT)
+        replay.proc.send_signal(signal.SIGTERM)  # a service manager's stop, as Ctrl-C's
         replay.proc.wait(timeout=60)
-        assert replay.proc.returncode == 0
+        assert replay.proc.returncode == 0 and "view stopped" in replay.wait_line("view stopped")
     finally:
         with contextlib.suppress(Exception):
             replay.stop()

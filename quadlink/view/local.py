@@ -4,7 +4,9 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
+import signal
 from collections.abc import Callable, Iterable
 from typing import Any
 
@@ -32,13 +34,15 @@ def serve_forever(
 
     async def run() -> None:
         runner = await start(make_app(hub, token), sock)
+        stop = asyncio.Event()
+        # SIGTERM (a service manager, kill) stops it as Ctrl-C does, closing the browsers
+        asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, stop.set)
         try:
-            await asyncio.Event().wait()
+            await stop.wait()
         finally:
             await runner.cleanup()
 
-    try:
+    with contextlib.suppress(KeyboardInterrupt):
         asyncio.run(run())
-    except KeyboardInterrupt:
-        log(f"{who}: view stopped")
+    log(f"{who}: view stopped")
     return 0

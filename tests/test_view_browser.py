@@ -143,7 +143,11 @@ def flown(tmp_path_factory: pytest.TempPathFactory, browser: Any) -> Iterator[di
         seen["events"] = page.locator('#events li[data-kind="failsafe"]').all_inner_texts()
         _screenshot(page, "view-live.png")
         page.reload()
-        _wait_mission(page, 10.0)
+        # The catch-up is several messages and the page may draw between them: the clock can
+        # show the history's end before the events that follow it are in. A frame newer than
+        # the first time drawn was sent after them (one websocket, in order).
+        _wait_mission(page, 0.0)
+        _wait_mission(page, max(10.0, _mission_time(page) + 0.05))
         seen["after reload"] = (
             _positions(page),
             page.evaluate("() => window.quadlinkView.frames.length"),

@@ -30,6 +30,8 @@ COMMAND_RETRY_S = 0.5  # as MAVSDK: a command unanswered for 0.5 s is sent again
 # ... up to 6 times in all: MAVSDK's 4 fail one command in 800 on a link losing 10 % each way
 COMMAND_TRIES = 6
 SETUP_TRIES = 10  # stream set-up, with the vehicle's heartbeats already in: 5 s of patience
+# (and parameters: a pre-flight reads 2-3 a vehicle, and 6 tries over a link losing 20 % each
+# way failed one flight of 7 vehicles in 6; 10 tries fail one request in 27 000)
 
 
 @dataclass
@@ -174,7 +176,7 @@ class Requests:
 
     def read_param(self, name: str) -> Pending:
         msg = mav.MAVLink_param_request_read_message(self.sysid, 1, name.encode(), -1)
-        return self._request(f"param {name}", msg)
+        return self._request(f"param {name}", msg, SETUP_TRIES)
 
     def write_param(self, name: str, value: float, integer: bool) -> Pending:
         kind = mav.MAV_PARAM_TYPE_INT32 if integer else mav.MAV_PARAM_TYPE_REAL32
@@ -182,7 +184,7 @@ class Requests:
         if integer and self.autopilot == PX4:
             wire = struct.unpack("<f", struct.pack("<i", round(value)))[0]
         msg = mav.MAVLink_param_set_message(self.sysid, 1, name.encode(), wire, kind)
-        return self._request(f"param {name}", msg)
+        return self._request(f"param {name}", msg, SETUP_TRIES)
 
     def timesync(self, newest_stamp_ms: int) -> None:
         ts1 = int(newest_stamp_ms) * 1_000_000 + len(self._timesync_sent) % 1000

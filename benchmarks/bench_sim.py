@@ -3,13 +3,17 @@
 Prints, for the paper scenario at 1 kHz: wall time and real-time factor with (a) point-mass
 followers, (b) quadrotor followers, and a batch of 100 randomized scenarios (mass +-30 %, wind,
 disturbance amplitude) at 2 kHz with (c) the paper's point-mass followers and (d) quadrotor
-followers (seven quadrotors a scenario).
+followers (seven quadrotors a scenario); then (e, f) the whole ``quadlink sim`` command on
+configs/paper.yaml with each follower model, start-up and figures included.
 Compilation is excluded (kernels are compiled once and cached on disk) and reported apart.
 """
 
 from __future__ import annotations
 
 import argparse
+import subprocess
+import sys
+import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -24,6 +28,17 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _row(name: str, sim_s: float, wall: float, target: str) -> list[str]:
     return [name, f"{sim_s:g}", f"{wall:.2f}", f"{sim_s / wall:.1f}x", target]
+
+
+def _whole_command(followers: str) -> float:
+    """Wall time of ``quadlink sim --config configs/paper.yaml`` as a user runs it: start-up,
+    kernels loaded from the cache, the run, metrics and every figure written."""
+    with tempfile.TemporaryDirectory(prefix="bench_sim_") as out:
+        argv = [sys.executable, "-m", "quadlink", "sim", "--config", str(ROOT / "configs" / "paper.yaml")]
+        argv += ["--followers", followers, "--out", out, "--quiet"]
+        t0 = time.perf_counter()
+        subprocess.run(argv, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        return time.perf_counter() - t0
 
 
 def main() -> None:
@@ -61,6 +76,12 @@ def main() -> None:
         rows.append(_row(name, s.duration_s * args.batch, r.wall_s, "< 60 s wall"))
         rows[-1][1] = f"{args.batch} x {s.duration_s:g}"
         diverged.append(f"{label}: {r.diverged_reason or 'none diverged'}")
+    for label, fol in (
+        ("(e) the whole quadlink sim command, point-mass", "point-mass"),
+        ("(f) the whole quadlink sim command, quadrotor", "quadrotor"),
+    ):
+        best = min(_whole_command(fol) for _ in range(args.repeat))
+        rows.append(_row(label, base.duration_s, best, ">= 20x"))
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
     for k, row in enumerate(rows):
         print("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)))

@@ -38,6 +38,7 @@ from __future__ import annotations
 import heapq
 import math
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -89,13 +90,13 @@ class Faults:
     spoof_heartbeat: tuple[float, ...] = ()
     drift: float = 0.0  # ppm
 
-    @property
+    @cached_property  # asked every tick of every vehicle: the spec does not change
     def active(self) -> bool:
         """Any fault of the link itself (the pipe's work; a rekey is done by the vehicle)."""
         link = {k: getattr(self, k) for k in ("loss", "delay", "jitter", "dup", "reorder", "corrupt", "cuts")}
         return any(bool(v) for v in link.values())
 
-    @property
+    @cached_property
     def tampers(self) -> bool:
         """Any fault of what the vehicle says (the telemetry's work)."""
         return any(bool(getattr(self, k)) for k in VEHICLE_KEYS if k not in ("spike_m",))

@@ -281,7 +281,7 @@ class Fleet(FleetClock, FleetCommands, FleetTargets):
         for i, v in enumerate(self.links):
             v.up.rng = scenario_rng(seed, UP_STREAM, i)
             v.down.rng = scenario_rng(seed, DOWN_STREAM, i)
-            v.next_due = dict.fromkeys(v.next_due, self.t)
+            v.next_due = {n: self.t if v.intervals[n] > 0.0 else math.inf for n in v.next_due}
 
     def _reboot(self, v: VehicleLink) -> None:
         """The autopilot restarts. In the air that means its motors stop: a flight controller

@@ -80,6 +80,9 @@ class FleetTelemetry:
             for sev, text in ap.statustext:
                 self._statustext(v, sev, text)
             ap.statustext.clear()
+            if not lockstep_boundary and self.t + 1e-9 < min(v.next_due.values()):
+                self._flush(v)  # no stream due (a lockstep stream is due at a boundary only)
+                continue
             for name, hz in v.intervals.items():
                 lockstep_stream = self.cfg.lockstep and name in ("LOCAL_POSITION_NED", "ATTITUDE_QUATERNION")
                 if lockstep_stream:
@@ -273,17 +276,17 @@ class FleetTelemetry:
         pos_ned, vel_ned = k.pos_ned, k.vel_ned
         m = v.mav
         if name == "ATTITUDE":
-            return v.encode(m.attitude_send, ms, roll, pitch, yaw, *rates)
+            return v.pack(name, ms, roll, pitch, yaw, *rates)
         if name == "ATTITUDE_QUATERNION":
-            return v.encode(m.attitude_quaternion_send, ms, *k.quat, *rates, [0.0, 0.0, 0.0, 0.0])
+            return v.pack(name, ms, *k.quat, *rates, [0.0, 0.0, 0.0, 0.0])
         if name == "LOCAL_POSITION_NED":
-            return v.encode(m.local_position_ned_send, ms, *pos_ned, *vel_ned)
+            return v.pack(name, ms, *pos_ned, *vel_ned)
         if name == "GLOBAL_POSITION_INT":
             lat, lon, alt = self.geodetic(np.array(k.pos_enu))
             rel = -pos_ned[2] * 1000.0
             hdg = round(math.degrees(yaw) % 360.0 * 100.0) % 36000
-            return v.encode(
-                m.global_position_int_send,
+            return v.pack(
+                name,
                 ms,
                 lat,
                 lon,
@@ -296,7 +299,7 @@ class FleetTelemetry:
             r, p_, y = frames.euler_enu_flu_to_ned_frd(*(float(c) for c in s.sp_eta[i]))
             q = frames.quat_of_euler(r, p_, y)
             thrust = self.throttle_setpoint(i)
-            return v.encode(m.attitude_target_send, ms, 0b00000111, q, 0.0, 0.0, 0.0, min(1.0, thrust))
+            return v.pack(name, ms, 0b00000111, q, 0.0, 0.0, 0.0, min(1.0, thrust))
         if name == "HOME_POSITION":
             lat, lon, alt = self.geodetic(self.spawn[i])
             return v.encode(

@@ -17,7 +17,32 @@ from . import signing
 from .config import FleetConfig
 from .faults import NONE, FaultyPipe, Tamper, since
 from .links import TcpServerLink, UdpLink
+from .packer import PACKERS
 from .streams import ARDUPILOT_RATES, DEFAULT_RATES
+
+
+def whole_packets(codec: Any, data: bytes) -> list[Any] | None:
+    """A UDP datagram of whole MAVLink 2 packets, each decoded as pymavlink's parser would
+    (which reads them a byte at a time: most of a fleet's receive time); None when the
+    datagram is anything else (MAVLink 1, truncated, a bad CRC or flag), for that parser."""
+    out: list[Any] = []
+    i, n = 0, len(data)
+    while i < n:
+        if data[i] != mav.PROTOCOL_MARKER_V2 or i + 12 > n:
+            return None
+        flags = data[i + 2]
+        if flags & ~mav.MAVLINK_IFLAG_SIGNED:
+            return None
+        signature = mav.MAVLINK_SIGNATURE_BLOCK_LEN if flags & mav.MAVLINK_IFLAG_SIGNED else 0
+        end = i + 12 + data[i + 1] + signature
+        if end > n:
+            return None
+        try:
+            out.append(codec.decode(bytearray(data[i:end])))
+        except Exception:
+            return None
+        i = end
+    return out
 
 
 class _Sink:
@@ -151,6 +176,11 @@ class VehicleLink:
         return t < self.booting_until
 
     def decode(self, data: bytes) -> list[Any]:
+        if self.datagrams and self.checker is None:
+            # (a signing vehicle's judge counts and remembers what it sees: one parse only)
+            whole = whole_packets(self.mav, data)
+            if whole is not None:
+                return whole
         if self.datagrams:
             # A UDP datagram holds whole packets: a truncated one must not swallow the start
             # of the next datagram, as it would in a byte stream.
@@ -203,17 +233,28 @@ class VehicleLink:
         send(*args)
         return self.sink.packets.pop()
 
+    def pack(self, name: str, *fields: Any) -> bytes:
+        """One of the hot telemetry messages (``packer.PACKERS``), fields as ``<name>_send``
+        takes them: packed by our packer on an unsigned link, by pymavlink on a signed one."""
+        if self.signer is None:
+            return PACKERS[name].pack(self.mav, *fields)
+        return self.encode(getattr(self.mav, f"{name.lower()}_send"), *fields)
+
     def peek(self, data: bytes) -> list[Any]:
         """Decode without touching the vehicle's codec (signatures, sequence numbers); on a
         signing vehicle only what its key signed (a forged packet answers nothing)."""
-        if self.datagrams:
-            self._peek.buf = bytearray()
-            self._peek.buf_index = 0
-            self._peek.expected_length = mav.HEADER_LEN_V1 + 2
-        try:
-            msgs = [m for m in (self._peek.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
-        except Exception:  # a broken packet is simply not an answer
-            return []
+        whole = whole_packets(self._peek, data) if self.datagrams else None
+        if whole is not None:
+            msgs = whole
+        else:
+            if self.datagrams:
+                self._peek.buf = bytearray()
+                self._peek.buf_index = 0
+                self._peek.expected_length = mav.HEADER_LEN_V1 + 2
+            try:
+                msgs = [m for m in (self._peek.parse_buffer(data) or []) if m.get_type() != "BAD_DATA"]
+            except Exception:  # a broken packet is simply not an answer
+                return []
         if self.checker is not None:
             key = self.checker.key
             msgs = [m for m in msgs if signing.genuine(key, m.get_msgbuf())]

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import math
 import sys
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -22,10 +25,11 @@ def _default_out(kind: str) -> Path:
 def _run_sim(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
+    # The plotting library loads on the other core while the kernels run (they hold no GIL).
+    plotting = _background_import("quadlink.report.paper_figures")
     from quadlink.config.scenario import load_scenario, with_duration
     from quadlink.control import JIT_ENABLED
     from quadlink.report.metrics import format_table, summary_rows
-    from quadlink.report.paper_figures import all_figures
     from quadlink.sim import simulate
     from quadlink.sim.report import metrics_document
     from quadlink.sim.runner import attitude_rate_warnings, sim_progress
@@ -89,10 +93,33 @@ def _run_sim(args: argparse.Namespace) -> int:
             print(f"INTERRUPTED at t = {result.t[-1]:.2f} s: writing what was simulated", file=sys.stderr)
             status = EXIT_INTERRUPTED
             break
-    for path in all_figures(runs, out):
+    for path in plotting().all_figures(runs, out):
         print(f"  wrote {path}", file=sys.stderr)
     print(f"results in {out}/")
     return status
+
+
+def _background_import(name: str) -> Callable[[], Any]:
+    """Start importing module ``name`` in a thread; the returned call waits for it and gives
+    the module (an import error is raised there, as a plain import would)."""
+    box: dict[str, Any] = {}
+
+    def load() -> None:
+        try:
+            box["module"] = importlib.import_module(name)
+        except BaseException as exc:  # handed to the waiting thread
+            box["error"] = exc
+
+    thread = threading.Thread(target=load, name=f"import {name}", daemon=True)
+    thread.start()
+
+    def wait() -> Any:
+        thread.join()
+        if "error" in box:
+            raise box["error"]
+        return box["module"]
+
+    return wait
 
 
 def _load_flight_config(path: str, duration: float | None) -> Any:

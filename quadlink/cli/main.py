@@ -4,7 +4,10 @@ joins quadlink and sitl_mock."""
 from __future__ import annotations
 
 import argparse
+import ast
+import importlib.util
 import sys
+from pathlib import Path
 
 from quadlink import __version__
 from quadlink.errors import FlightError, QuadlinkError, one_line
@@ -31,7 +34,9 @@ def _view_arguments(parser: argparse.ArgumentParser, what: str) -> None:
     )
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line; with ``command``, only that subcommand's options are complete
+    (the others' help lines are all there): a command's start-up loads only what it needs."""
     parser = argparse.ArgumentParser(
         prog="quadlink",
         description="An offboard RISE + ISMC formation controller for PX4 and ArduPilot quadrotors.",
@@ -112,17 +117,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     check.add_argument("--config", required=True, help="flight YAML")
     check.set_defaults(func=_run_check)
-    from quadlink.companion import loop as companion
-
     comp = sub.add_parser(
         "companion",
         help="the attitude RISE beside one vehicle: SET_ATTITUDE_TARGET in, torque out",
-        description=" ".join((companion.__doc__ or "").split("\n\n")[0].replace("``", "").split()),
+        description=_first_paragraph(_docstring("quadlink.companion.loop")),
     )
     _companion_arguments(comp)
     comp.set_defaults(func=_run_companion)
-    from quadlink.fly import characterize
-
     char = sub.add_parser(
         "characterize",
         help="measure one vehicle's attitude response (roll/pitch steps from a hover) and fit its model",
@@ -132,13 +133,35 @@ def build_parser() -> argparse.ArgumentParser:
         "model for the flight config. Refuses a vehicle on the ground unless --takeoff is given; "
         "Ctrl-C lands.",
     )
-    characterize.add_arguments(char)
-    char.set_defaults(func=characterize.run_from_args)
+    if command in (None, "characterize"):  # its options live with it, behind heavy imports
+        from quadlink.fly import characterize
+
+        characterize.add_arguments(char)
+        char.set_defaults(func=characterize.run_from_args)
     return parser
 
 
+def _docstring(module: str) -> str:
+    """A module's docstring, read from its source without importing it (``quadlink sim``
+    should not pay for the MAVLink stack to print its own help)."""
+    spec = importlib.util.find_spec(module)
+    if spec is None or spec.origin is None:
+        return ""
+    return ast.get_docstring(ast.parse(Path(spec.origin).read_text(encoding="utf-8"))) or ""
+
+
+def _first_paragraph(doc: str) -> str:
+    return " ".join(doc.split("\n\n")[0].replace("``", "").split())
+
+
+def _command_of(argv: list[str]) -> str | None:
+    """The subcommand argv names (its first word that is not an option), if any."""
+    return next((a for a in argv if not a.startswith("-")), None)
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(_command_of(argv))
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))

@@ -88,7 +88,9 @@ def kernel(fn: F) -> F:
     """Compile ``fn`` (cached on disk) if numba is available, else return it unchanged."""
     if _njit is None:
         return fn
-    return _njit(cache=True, fastmath=False)(fn)  # type: ignore[no-any-return]
+    # nogil: a simulation's long kernel calls leave the interpreter to other threads (``quadlink
+    # sim`` imports its plotting library beside the run); the machine code is the same.
+    return _njit(cache=True, fastmath=False, nogil=True)(fn)  # type: ignore[no-any-return]
 
 
 def inline_kernel(fn: F) -> F:

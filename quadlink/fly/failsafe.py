@@ -89,7 +89,8 @@ def landing_targets(vehicles: list[Landing]) -> list[str]:
 
 def landing_done(vehicles: list[Landing], waited_s: float, lost_wait_s: float) -> bool:
     """Stop waiting: every target seen disarmed, or only lost ones left for lost_wait_s."""
-    left = [v for v in vehicles if v.name in landing_targets(vehicles)]
+    targets = set(landing_targets(vehicles))
+    left = [v for v in vehicles if v.name in targets]
     return not left or (all(v.lost for v in left) and waited_s >= lost_wait_s)
 
 

@@ -271,14 +271,13 @@ class Watch:
 
         def done() -> bool:
             now = time.monotonic()
+            view = self._landing_view()  # once a poll: a fleet of hundreds is polled every 10 ms
+            due = set(landing_targets(view))
             for v in self.vehicles:
-                if (
-                    v.name in landing_targets(self._landing_view())
-                    and now - sent.get(v.name, -1e9) >= LAND_RETRY_S
-                ):
+                if v.name in due and now - sent.get(v.name, -1e9) >= LAND_RETRY_S:
                     sent[v.name] = now
                     self.land(v)
-            return landing_done(self._landing_view(), now - started, LOST_LAND_WAIT_S)
+            return landing_done(view, now - started, LOST_LAND_WAIT_S)
 
         finished = done()  # every target told once before anything can interrupt the wait
         self.io.log(f"quadlink fly: landing {len(targets)} vehicle(s), waiting for them to disarm")
@@ -294,7 +293,8 @@ class Watch:
 
     def still_flying(self) -> list[FlightVehicle]:
         """The vehicles still to be told to land (``failsafe.landing_targets``)."""
-        return [v for v in self.vehicles if v.name in landing_targets(self._landing_view())]
+        targets = set(landing_targets(self._landing_view()))
+        return [v for v in self.vehicles if v.name in targets]
 
     def _landing_view(self) -> list[Landing]:
         # Lost is silence on the loop's own clock, not the state: telling a lost vehicle to

@@ -116,14 +116,14 @@ def attitude_of(m: Any) -> Attitude | None:
         norm = math.sqrt(sum(c * c for c in q))
         if not norm > 0.5 or not math.isfinite(norm):
             return None
-        roll, pitch, yaw = frames.euler_of_quat(np.array(q))
+        roll, pitch, yaw = frames.euler_of_quat(q)
     else:
         roll, pitch, yaw = m.roll, m.pitch, m.yaw
     roll, pitch, yaw = frames.euler_ned_frd_to_enu_flu(roll, pitch, yaw)
     rates_frd = (m.rollspeed, m.pitchspeed, m.yawspeed)
     if not all(math.isfinite(c) for c in (roll, pitch, yaw, *rates_frd)):
         return None
-    rates = frames.body_rates_frd_to_euler_rates_enu_flu(roll, pitch, np.array(rates_frd))
+    rates = frames.body_rates_frd_to_euler_rates_enu_flu(roll, pitch, rates_frd)
     return Attitude(int(m.time_boot_ms), np.array([roll, pitch, yaw]), rates)
 
 

@@ -14,7 +14,6 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -88,13 +87,17 @@ class Session(Requests):
     def confirmed_disarmed(self) -> bool:
         """Disarmed by its two newest heartbeats, and no second talker on its id: one
         heartbeat (or a spoofer's) is not enough to stop telling a vehicle to land."""
-        hbs = list(self.heartbeats)[-2:]
+        hbs = self._newest_heartbeats()
         return len(hbs) == 2 and not any(h.armed for h in hbs) and not self.conflict
+
+    def _newest_heartbeats(self) -> tuple[Heartbeat, ...]:
+        hbs = self.heartbeats
+        return (hbs[-2], hbs[-1]) if len(hbs) >= 2 else tuple(hbs)
 
     @property
     def left_offboard(self) -> bool:
         """Out of offboard by its two newest heartbeats (a single spoofed one is not a pilot)."""
-        hbs = list(self.heartbeats)[-2:]
+        hbs = self._newest_heartbeats()
         # With a second talker on its id, no heartbeat says who took it: it stays ours to land
         return (
             len(hbs) == 2
@@ -187,7 +190,7 @@ class Session(Requests):
         next stamp whose message ``believed`` refuses: that one leaves the clock as it was,
         or a NaN frame stamped a tick ahead would make the genuine report of that tick a
         duplicate, and a lockstep fleet wait for a setpoint that never comes)."""
-        track = replace(self._stamps[stream])
+        track = self._stamps[stream].copy()
         outliers = track.outliers
         verdict, stamp = track.accept(raw_ms)
         if verdict == "new" and believed is not None and not believed(stamp):

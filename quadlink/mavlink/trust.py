@@ -65,6 +65,10 @@ class StampTrack:
     # far apart the stream's stamps are
     steps: deque[int] = field(default_factory=lambda: deque(maxlen=8))
 
+    def copy(self) -> StampTrack:
+        """As ``dataclasses.replace(self)`` does (the intervals shared), at a tenth of its cost."""
+        return StampTrack(self.last, self.epoch, self.pending, self.outliers, self.last_outlier, self.steps)
+
     def accept(self, raw_ms: int) -> tuple[str, int]:
         u = int(raw_ms) + self.epoch * WRAP_MS
         if self.last is None:
@@ -113,11 +117,16 @@ class StampTrack:
 def implausible_position(pos: Array, vel: Array, prev: tuple[float, Array, Array] | None, t_s: float) -> str:
     """Why a local position (ENU [m], [m/s]) at vehicle time t_s cannot be believed, or "";
     prev: the last believed (t [s], pos, vel)."""
-    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+    # On floats, not arrays: this runs for every position report of every vehicle, and numpy's
+    # per-call cost on 3-vectors is most of a fleet's loop (benchmarks/bench_fly.py --profile).
+    px, py, pz = (float(c) for c in pos)
+    vx, vy, vz = (float(c) for c in vel)
+    if not all(map(math.isfinite, (px, py, pz, vx, vy, vz))):
         return "not a finite number"
-    if float(np.max(np.abs(pos))) > POSITION_MAX_M:
-        return f"a position {float(np.max(np.abs(pos))):.3g} m from its origin"
-    speed = float(np.linalg.norm(vel))
+    far = max(abs(px), abs(py), abs(pz))
+    if far > POSITION_MAX_M:
+        return f"a position {far:.3g} m from its origin"
+    speed = math.sqrt(vx * vx + vy * vy + vz * vz)
     if speed > SPEED_MAX_M_S:
         return f"a speed of {speed:.3g} m/s"
     if prev is None:
@@ -126,10 +135,14 @@ def implausible_position(pos: Array, vel: Array, prev: tuple[float, Array, Array
     dt = t_s - t0
     if not 0.0 < dt <= 0.5:
         return ""  # too far apart to compare: the limits above are all there is
-    dv = float(np.linalg.norm(vel - v0))
+    (ax, ay, az), (bx, by, bz) = (float(c) for c in p0), (float(c) for c in v0)
+    dv = math.sqrt((vx - bx) ** 2 + (vy - by) ** 2 + (vz - bz) ** 2)
     if dv > ACCEL_MAX_M_S2 * dt + TOUCHDOWN_M_S:
         return f"a velocity change of {dv:.3g} m/s in {dt * 1e3:.0f} ms"
-    miss = float(np.linalg.norm(pos - (p0 + 0.5 * (v0 + vel) * dt)))
+    h = 0.5 * dt
+    miss = math.sqrt(
+        (px - (ax + h * (bx + vx))) ** 2 + (py - (ay + h * (by + vy))) ** 2 + (pz - (az + h * (bz + vz))) ** 2
+    )
     if miss > JUMP_SLACK_M + 10.0 * dt:
         return f"a jump of {miss:.3g} m from where its velocity took it"
     return ""
@@ -156,10 +169,12 @@ def implausible_attitude(
         norm = math.sqrt(sum(c * c for c in q))
         if not math.isfinite(norm) or abs(norm - 1.0) > QUAT_NORM_TOL:
             return f"a quaternion of length {norm:.3g}"
-    if not np.all(np.isfinite(rates)):
+    r = [float(c) for c in rates]
+    if not all(map(math.isfinite, r)):
         return "not a finite number"
-    if float(np.max(np.abs(rates))) > RATE_MAX_RAD_S:
-        return f"a body rate of {float(np.max(np.abs(rates))):.3g} rad/s"
+    fastest = max(map(abs, r))
+    if fastest > RATE_MAX_RAD_S:
+        return f"a body rate of {fastest:.3g} rad/s"
     return ""
 
 
@@ -214,6 +229,11 @@ class SenderTracks:
 
     def see(self, seq: int, wall: float) -> bool:
         """Take one packet's sequence number; True when this shows a second talker."""
+        if len(self.tracks) == 1:  # one sender counting on: what the general case would do
+            t = self.tracks[0]
+            if wall - t.last_wall < 2.0 and (seq - t.seq) % 256 <= 16:
+                t.seq, t.count, t.last_wall = seq, t.count + 1, wall
+                return False
         self.tracks = [t for t in self.tracks if wall - t.last_wall < 2.0]
         best = None
         for t in self.tracks:

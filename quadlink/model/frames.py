@@ -10,6 +10,7 @@ convention, rotating the first frame of their name into the second (``q_ned_frd`
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -84,7 +85,7 @@ def quat_of_euler(roll: float, pitch: float, yaw: float) -> Array:
     return q if q[0] >= 0.0 else -q
 
 
-def euler_of_quat(q: Array) -> tuple[float, float, float]:
+def euler_of_quat(q: Array | Sequence[float]) -> tuple[float, float, float]:
     """ZYX (roll, pitch, yaw) of a quaternion (w, x, y, z); normalizes it first."""
     w, x, y, z = (float(c) for c in q)
     norm = math.sqrt(w * w + x * x + y * y + z * z)
@@ -119,7 +120,9 @@ def euler_enu_flu_of_q_ned_frd(q_ned_frd: Array) -> tuple[float, float, float]:
     return euler_ned_frd_to_enu_flu(*euler_of_quat(q_ned_frd))
 
 
-def body_rates_frd_to_euler_rates_enu_flu(roll: float, pitch: float, rates_frd: Array) -> Array:
+def body_rates_frd_to_euler_rates_enu_flu(
+    roll: float, pitch: float, rates_frd: Array | Sequence[float]
+) -> Array:
     """Euler-angle rates (d roll, d pitch, d yaw) [rad/s] in ENU/FLU angles, from FRD body
     rates and the ENU/FLU roll and pitch: eta_dot = W(eta)^-1 omega_flu."""
     p, q, r = float(rates_frd[0]), -float(rates_frd[1]), -float(rates_frd[2])  # FRD -> FLU

@@ -7,6 +7,8 @@ v (m, n, 3), u (m, n) and tau (m, n, 3) in SI units.
 
 from __future__ import annotations
 
+import multiprocessing as mp
+import os
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -123,15 +125,45 @@ def follower_errors(runs: Sequence[Run], path: Path) -> Path:
     return _save(fig, path)
 
 
-def all_figures(runs: Sequence[Run], out: Path, prefix: str = "") -> list[Path]:
-    """Every figure of a run (or of runs compared), as PNGs in out."""
+FIGURES = (
+    ("formation_3d", formation_3d),
+    ("virtual_input", virtual_input),
+    ("leader_error", leader_error),
+    ("control_inputs", control_inputs),
+    ("follower_errors", follower_errors),
+)
+_RUNS: Sequence[Run] = ()  # the runs a forked drawing process reads (inherited, never pickled)
+
+
+def _draw(job: tuple[int, str]) -> str:
+    k, path = job
+    return str(FIGURES[k][1](_RUNS, Path(path)))
+
+
+def all_figures(runs: Sequence[Run], out: Path, prefix: str = "", workers: int | None = None) -> list[Path]:
+    """Every figure of a run (or of runs compared), as PNGs in out, the paper's order.
+
+    The figures are drawn in parallel, one process each up to ``workers`` (default: the cores
+    this process may use): drawing them costs more than the simulation. The processes are
+    forked, so they read the runs where they are; where fork is not available, or with one
+    worker, they are drawn here, one after the other. Either way they are the same files."""
+    global _RUNS
     out.mkdir(parents=True, exist_ok=True)
-    paths = [
-        formation_3d(runs, out / f"{prefix}formation_3d.png"),
-        virtual_input(runs, out / f"{prefix}virtual_input.png"),
-        leader_error(runs, out / f"{prefix}leader_error.png"),
-        control_inputs(runs, out / f"{prefix}control_inputs.png"),
+    has_followers = any(role == "follower" for role in runs[0][1].roles)
+    jobs = [
+        (k, str(out / f"{prefix}{name}.png"))
+        for k, (name, _) in enumerate(FIGURES)
+        if name != "follower_errors" or has_followers
     ]
-    if any(role == "follower" for role in runs[0][1].roles):
-        paths.append(follower_errors(runs, out / f"{prefix}follower_errors.png"))
-    return paths
+    n = min(len(jobs), workers if workers is not None else len(os.sched_getaffinity(0)))
+    if n <= 1 or "fork" not in mp.get_all_start_methods():
+        return [FIGURES[k][1](runs, Path(path)) for k, path in jobs]
+    _RUNS = runs
+    try:
+        # the biggest first: the last to start is then a small one
+        order = sorted(jobs, key=lambda j: FIGURES[j[0]][0] != "follower_errors")
+        with mp.get_context("fork").Pool(n) as pool:
+            done = dict(zip(order, pool.map(_draw, order, chunksize=1), strict=True))
+    finally:
+        _RUNS = ()
+    return [Path(done[j]) for j in jobs]

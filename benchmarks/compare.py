@@ -32,8 +32,10 @@ ROOT = Path(__file__).resolve().parents[1]
 WORKTREE = "."
 NUMBER = re.compile(r"^(-?\d+(?:\.\d+)?)\s*(x|ms|s|vehicles)?$")
 FLEET_IN_LABEL = re.compile(r"^(.*?):?\s+(\d+) vehicles$")  # 'largest fleet in real time: 46 vehicles'
-SLOWER = ("wall", "ms", "[s]", "[us]", "latency", "time", "cpu")  # a column where less is better
+SLOWER = ("wall", "[ms]", "[s]", "[us]", "latency", "cpu")  # a column where less is better
 NOT_FIGURES = ("ticks", "others on core", "preempted", "lost", "simulated", "timesync")  # counts, context
+# bench_fly's wall time is a flight's, start-up included: the first at a commit compiles its kernels
+NOT_FIGURES_OF = {"fly": ("wall",)}
 KEY_COLUMNS = ("autopilot", "vehicles")  # part of what a row is (bench_fly: one row per fleet size)
 
 
@@ -75,7 +77,8 @@ def _row_figures(bench: str, header: list[str], cells: list[str], out: dict[Figu
             label += f", {cell} {column.lower()}"
     for column, cell in zip(header[1:], cells[1:], strict=False):
         m = NUMBER.match(cell)
-        if not m or column.lower() in KEY_COLUMNS or any(w in column.lower() for w in NOT_FIGURES):
+        skip = (*NOT_FIGURES, *NOT_FIGURES_OF.get(bench, ()))
+        if not m or column.lower() in KEY_COLUMNS or any(w in column.lower() for w in skip):
             continue
         unit = m.group(2) or ""
         lower = unit in ("ms", "s") or any(w in column.lower() for w in SLOWER)
@@ -102,9 +105,14 @@ def checked_out(commit: str, where: Path) -> Iterator[Path]:
     if commit == WORKTREE:
         yield ROOT
         return
-    subprocess.run(
-        ["git", "-C", str(ROOT), "worktree", "add", "--detach", "--quiet", str(where), commit], check=True
+    added = subprocess.run(
+        ["git", "-C", str(ROOT), "worktree", "add", "--detach", "--quiet", str(where), commit],
+        capture_output=True,
+        text=True,
     )
+    if added.returncode != 0:
+        why = (added.stderr.strip().splitlines() or ["git worktree add failed"])[-1]
+        raise SystemExit(f"compare: error: cannot check out {commit[:12]}: {why}")
     try:
         yield where
     finally:
@@ -116,16 +124,27 @@ def run_bench(tree: Path, bench: str, args: list[str]) -> str:
     if not script.is_file():
         raise RuntimeError(f"{script.relative_to(tree)} does not exist at this commit")
     env = {**os.environ, "PYTHONPATH": str(tree)}
-    if tree != ROOT:  # a commit's compiled kernels kept for the next comparison of it
-        commit = tree.name.split("-", 1)[1]
-        env["NUMBA_CACHE_DIR"] = str(Path.home() / ".cache" / "quadlink" / "compare" / commit)
-    done = subprocess.run(
-        [sys.executable, str(script), *args], cwd=tree, env=env, capture_output=True, text=True
+    # In a session of its own: whatever the benchmark starts (a simulator, a flight) is
+    # stopped with it, however this comparison ends.
+    proc = subprocess.Popen(
+        [sys.executable, str(script), *args],
+        cwd=tree,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
     )
-    if done.returncode != 0:
-        tail = (done.stderr or done.stdout).strip().splitlines()[-1:] or ["(no output)"]
-        raise RuntimeError(f"bench_{bench}.py exited {done.returncode}: {tail[0]}")
-    return done.stdout
+    try:
+        out, err = proc.communicate()
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    if proc.returncode != 0:
+        tail = (err or out).strip().splitlines()[-1:] or ["(no output)"]
+        raise RuntimeError(f"bench_{bench}.py exited {proc.returncode}: {tail[0]}")
+    return out
 
 
 def best(values: list[float], higher: bool) -> float:
@@ -141,8 +160,11 @@ def print_comparison(names: tuple[str, str], runs: dict[str, dict[Figure, list[f
     for f in figures:
         b = best(runs[base][f], f.higher_is_better)
         h = best(runs[head][f], f.higher_is_better)
-        ratio = h / b if b else float("nan")
-        gain = ratio if f.higher_is_better else (1.0 / ratio if ratio else float("nan"))
+        if b <= 0.0 or h <= 0.0:  # a ratio of nothing: shown, not judged
+            rows.append([f.bench, f.row, f.column, f"{b:g}", f"{h:g}", "-", "n/a"])
+            continue
+        ratio = h / b
+        gain = ratio if f.higher_is_better else 1.0 / ratio
         verdict = "same" if abs(gain - 1.0) < 0.05 else ("better" if gain > 1.0 else "WORSE")
         worse += gain < 0.9
         rows.append([f.bench, f.row, f.column, f"{b:g}", f"{h:g}", f"{ratio:.2f}", verdict])
@@ -180,8 +202,10 @@ def parse_args() -> argparse.Namespace:
 
 def main() -> int:
     ns = parse_args()
-    # kill and Ctrl-C alike leave through the finally blocks: no worktree is left registered
+    # kill, hang-up and Ctrl-C alike leave through the finally blocks: no worktree is left
+    # registered, no benchmark left running
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    signal.signal(signal.SIGHUP, lambda *_: sys.exit(129))
     commits = (resolve(ns.base), resolve(ns.head))
     names = (ns.base, ns.head) if ns.base != ns.head else (f"{ns.base} (base)", f"{ns.head} (head)")
     runs: dict[str, dict[Figure, list[float]]] = {n: {} for n in names}

@@ -122,17 +122,17 @@ class FleetCommands(FleetTelemetry):
         if name is None or name not in v.default_rates:
             return UNSUPPORTED
         # Set before the estimate is valid, a gated stream starts once it is (readiness.sends).
-        # A stream off is never due (telemetry skips a vehicle whose streams are all not due
-        # yet, by the soonest of next_due); one turned on is due now.
+        # A stream off is never due (telemetry skips a vehicle none of whose streams is due
+        # yet, by the soonest next_due): its schedule waits aside until it is turned on again.
         if interval_us == -1:
             v.intervals[name] = 0.0
-            v.next_due[name] = math.inf
+            v.pause_stream(name)
         elif interval_us == 0:
             v.intervals[name] = v.default_rates[name]
-            if v.next_due[name] == math.inf:
-                v.next_due[name] = self.t
+            v.resume_stream(name)
         elif 1e6 / MAX_RATE_HZ <= interval_us <= 60e6:
             v.intervals[name] = 1e6 / interval_us
+            v.resume_stream(name)
             v.next_due[name] = self.t
         else:
             return DENIED  # faster than 250 Hz or slower than a minute: refused, not fatal

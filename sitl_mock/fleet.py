@@ -281,7 +281,11 @@ class Fleet(FleetClock, FleetCommands, FleetTargets):
         for i, v in enumerate(self.links):
             v.up.rng = scenario_rng(seed, UP_STREAM, i)
             v.down.rng = scenario_rng(seed, DOWN_STREAM, i)
-            v.next_due = {n: self.t if v.intervals[n] > 0.0 else math.inf for n in v.next_due}
+            v.next_due = dict.fromkeys(v.next_due, self.t)
+            v.paused_due.clear()
+            for name, hz in v.intervals.items():
+                if hz <= 0.0:
+                    v.pause_stream(name)  # (due now, once it is turned on again)
 
     def _reboot(self, v: VehicleLink) -> None:
         """The autopilot restarts. In the air that means its motors stop: a flight controller
@@ -298,6 +302,7 @@ class Fleet(FleetClock, FleetCommands, FleetTargets):
         v.mav.seq = 0
         v.intervals = dict(v.default_rates)
         v.next_due = dict.fromkeys(v.default_rates, 0.0)
+        v.paused_due.clear()
         v.up.clear()
         v.lockstep_packets.clear()
         v.engaged = False

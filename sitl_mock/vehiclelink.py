@@ -125,6 +125,7 @@ class VehicleLink:
         self.default_rates = {**DEFAULT_RATES, **(ARDUPILOT_RATES if cfg.personality == "ardupilot" else {})}
         self.intervals = dict(self.default_rates)
         self.next_due = dict.fromkeys(self.default_rates, 0.0)
+        self.paused_due: dict[str, float] = {}  # a stream turned off: its next_due, kept aside
         self.text_id = 0  # STATUSTEXT.id of the last text sent in chunks
         self.released_stamp_ms = -1  # newest lockstep telemetry the client has been given
         self.answered_ms = -1  # newest telemetry stamp a setpoint has echoed
@@ -171,6 +172,17 @@ class VehicleLink:
         """t on the faults' clock (the cuts'), None before it starts."""
         origin = self.up.cut_origin
         return None if origin is None else since(t, origin)
+
+    def pause_stream(self, name: str) -> None:
+        """Turned off: never due (``next_due`` +inf) until ``resume_stream``, which gives its
+        schedule back as it was."""
+        if name not in self.paused_due:
+            self.paused_due[name] = self.next_due[name]
+        self.next_due[name] = math.inf
+
+    def resume_stream(self, name: str) -> None:
+        if name in self.paused_due:
+            self.next_due[name] = self.paused_due.pop(name)
 
     def booting(self, t: float) -> bool:
         return t < self.booting_until

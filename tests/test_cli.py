@@ -111,3 +111,20 @@ def test_ctrl_c_writes_what_was_simulated(tmp_path: Path) -> None:
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["interrupted"] is True and 0 < m["duration_s"] < 2000
     assert (tmp_path / "leader_error.png").exists()
+
+
+def test_figures_drawn_in_parallel_are_the_serial_ones(tmp_path: Path) -> None:
+    """quadlink sim draws its figures in forked processes: the same files as one by one."""
+    from dataclasses import replace
+
+    from quadlink.config.scenario import load_scenario
+    from quadlink.report.paper_figures import all_figures
+    from quadlink.sim import simulate
+
+    s = load_scenario(ROOT / "configs" / "paper.yaml")
+    runs = [("RISE", simulate(replace(s, duration_s=2.0)))]
+    serial = all_figures(runs, tmp_path / "serial", workers=1)
+    parallel = all_figures(runs, tmp_path / "parallel", workers=3)
+    assert [p.name for p in serial] == [p.name for p in parallel] and len(serial) == 5
+    for a, b in zip(serial, parallel, strict=True):
+        assert a.read_bytes() == b.read_bytes(), a.name

@@ -25,8 +25,6 @@ def _default_out(kind: str) -> Path:
 def _run_sim(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    # The plotting library loads on the other core while the kernels run (they hold no GIL).
-    plotting = _background_import("quadlink.report.paper_figures")
     from quadlink.config.scenario import load_scenario, with_duration
     from quadlink.control import JIT_ENABLED
     from quadlink.report.metrics import format_table, summary_rows
@@ -61,6 +59,9 @@ def _run_sim(args: argparse.Namespace) -> int:
         controllers.append("pd" if scenario.controller == "rise" else "rise")
     runs = []
     status = EXIT_OK
+    # The plotting library loads on the other core while the kernels run (they hold no GIL);
+    # started earlier, it would only contend with this thread's own imports.
+    plotting = _background_import("quadlink.report.paper_figures")
     for k, ctl in enumerate(controllers):
         sc = replace(scenario, controller=ctl)
         print(

@@ -126,7 +126,7 @@ def implausible_position(pos: Array, vel: Array, prev: tuple[float, Array, Array
     far = max(abs(px), abs(py), abs(pz))
     if far > POSITION_MAX_M:
         return f"a position {far:.3g} m from its origin"
-    speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+    speed = math.hypot(vx, vy, vz)  # (hypot: inf where a sum of squares would overflow)
     if speed > SPEED_MAX_M_S:
         return f"a speed of {speed:.3g} m/s"
     if prev is None:
@@ -136,13 +136,11 @@ def implausible_position(pos: Array, vel: Array, prev: tuple[float, Array, Array
     if not 0.0 < dt <= 0.5:
         return ""  # too far apart to compare: the limits above are all there is
     (ax, ay, az), (bx, by, bz) = (float(c) for c in p0), (float(c) for c in v0)
-    dv = math.sqrt((vx - bx) ** 2 + (vy - by) ** 2 + (vz - bz) ** 2)
+    dv = math.hypot(vx - bx, vy - by, vz - bz)
     if dv > ACCEL_MAX_M_S2 * dt + TOUCHDOWN_M_S:
         return f"a velocity change of {dv:.3g} m/s in {dt * 1e3:.0f} ms"
     h = 0.5 * dt
-    miss = math.sqrt(
-        (px - (ax + h * (bx + vx))) ** 2 + (py - (ay + h * (by + vy))) ** 2 + (pz - (az + h * (bz + vz))) ** 2
-    )
+    miss = math.hypot(px - (ax + h * (bx + vx)), py - (ay + h * (by + vy)), pz - (az + h * (bz + vz)))
     if miss > JUMP_SLACK_M + 10.0 * dt:
         return f"a jump of {miss:.3g} m from where its velocity took it"
     return ""

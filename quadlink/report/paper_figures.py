@@ -9,7 +9,9 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import signal
 from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -155,15 +157,27 @@ def all_figures(runs: Sequence[Run], out: Path, prefix: str = "", workers: int |
         for k, (name, _) in enumerate(FIGURES)
         if name != "follower_errors" or has_followers
     ]
-    n = min(len(jobs), workers if workers is not None else len(os.sched_getaffinity(0)))
+    n = min(len(jobs), workers if workers is not None else _cores())
     if n <= 1 or "fork" not in mp.get_all_start_methods():
         return [FIGURES[k][1](runs, Path(path)) for k, path in jobs]
     _RUNS = runs
     try:
-        # the biggest first: the last to start is then a small one
+        # the biggest first: the last to start is then a small one. A worker that dies (killed,
+        # out of memory) fails the call (BrokenProcessPool) rather than hanging it.
         order = sorted(jobs, key=lambda j: FIGURES[j[0]][0] != "follower_errors")
-        with mp.get_context("fork").Pool(n) as pool:
-            done = dict(zip(order, pool.map(_draw, order, chunksize=1), strict=True))
+        with ProcessPoolExecutor(n, mp_context=mp.get_context("fork"), initializer=_quiet_worker) as pool:
+            done = dict(zip(order, pool.map(_draw, order), strict=True))
     finally:
         _RUNS = ()
     return [Path(done[j]) for j in jobs]
+
+
+def _cores() -> int:
+    if hasattr(os, "sched_getaffinity"):  # Linux: the cores this process may run on
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def _quiet_worker() -> None:
+    # Ctrl-C is the parent's to report: a drawing process finishes its figure, silently
+    signal.signal(signal.SIGINT, signal.SIG_IGN)

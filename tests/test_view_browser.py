@@ -104,6 +104,13 @@ def _errors(page: Any) -> dict[str, str]:
     return {n: page.locator(f'#vehicles tr[data-vehicle="{n}"] td[data-col="e"]').inner_text() for n in NAMES}
 
 
+def _raw_errors(page: Any) -> list[float | None]:
+    """The newest frame's errors as the page holds them (the table shows them to the mm: a
+    steady formation can show the same millimetres two seconds apart)."""
+    newest = "() => { const f = window.quadlinkView.frames; return f[f.length - 1].v.map(x => x.e); }"
+    return page.evaluate(newest)  # type: ignore[no-any-return]
+
+
 def _screenshot(page: Any, name: str) -> None:
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
     page.screenshot(path=str(ARTIFACTS / name), full_page=True)
@@ -132,9 +139,9 @@ def flown(tmp_path_factory: pytest.TempPathFactory, browser: Any) -> Iterator[di
         seen["modes"] = {
             page.locator(f'#vehicles tr[data-vehicle="{n}"] td[data-col="mode"]').inner_text() for n in NAMES
         }
-        seen["a"] = (_mission_time(page), _positions(page), _errors(page))
+        seen["a"] = (_mission_time(page), _positions(page), _errors(page), _raw_errors(page))
         _wait_mission(page, 4.0)
-        seen["b"] = (_mission_time(page), _positions(page), _errors(page))
+        seen["b"] = (_mission_time(page), _positions(page), _errors(page), _raw_errors(page))
         second = browser.new_page()
         second.goto(url)
         _wait_mission(second, 4.5)
@@ -172,11 +179,12 @@ def test_the_live_view_draws_every_vehicle(flown: dict[str, Any]) -> None:
 
 
 def test_the_live_view_moves_with_the_flight(flown: dict[str, Any]) -> None:
-    (ta, pa, ea), (tb, pb, eb) = flown["a"], flown["b"]
+    (ta, pa, ea, ra), (tb, pb, eb, rb) = flown["a"], flown["b"]
     assert 2.0 <= ta < tb and tb >= 4.0
     moved = [n for n in NAMES if pa[n] != pb[n]]
     assert len(moved) == 7, moved
-    assert ea != eb and all(e != "-" for e in eb.values()), (ea, eb)
+    assert all(e != "-" for e in (*ea.values(), *eb.values())), (ea, eb)  # the table shows them
+    assert None not in ra and None not in rb and ra != rb, (ra, rb)  # ... and they are new ones
 
 
 def test_a_link_cut_shows_as_a_failsafe_event(flown: dict[str, Any]) -> None:

@@ -13,6 +13,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
@@ -142,22 +143,26 @@ def test_events_that_come_while_a_send_waits_are_sent_too() -> None:
     assert asyncio.run(run()) == [f"e{k}" for k in range(100)]
 
 
-def _serve(hub: Hub, token: str | None) -> tuple[asyncio.AbstractEventLoop, Any, int]:
+def _against_server(hub: Hub, token: str | None, client: Callable[[str], Awaitable[Any]]) -> Any:
+    """Serve hub on a free loopback port, run client(base URL) against it, and always shut the
+    server and its loop down; client's result."""
     loop = asyncio.new_event_loop()
     sock = listen("127.0.0.1", 0)
-    port = sock.getsockname()[1]
+    base = f"http://127.0.0.1:{sock.getsockname()[1]}"
     runner = loop.run_until_complete(start(make_app(hub, token), sock))
-    return loop, runner, port
+    try:
+        return loop.run_until_complete(client(base))
+    finally:
+        loop.run_until_complete(runner.cleanup())
+        loop.close()
 
 
 def test_the_server_is_read_only_and_guarded_by_its_token() -> None:
     hub = Hub()
     _put(hub, _hello())
     _put(hub, _frame(1.0))
-    loop, runner, port = _serve(hub, token="s3cret")
-    base = f"http://127.0.0.1:{port}"
 
-    async def run() -> dict[str, Any]:
+    async def run(base: str) -> dict[str, Any]:
         out: dict[str, Any] = {}
         # unsafe: keep cookies for an IP address, as browsers do (aiohttp's jar would not)
         async with aiohttp.ClientSession(cookie_jar=aiohttp.CookieJar(unsafe=True)) as http:
@@ -181,11 +186,7 @@ def test_the_server_is_read_only_and_guarded_by_its_token() -> None:
                 out["ws"] = kinds
         return out
 
-    try:
-        out = loop.run_until_complete(run())
-    finally:
-        loop.run_until_complete(runner.cleanup())
-        loop.close()
+    out = _against_server(hub, "s3cret", run)
     assert out["no token"] == 403 and out["wrong token"] == 403
     assert out["token"] == 200 and "quadlink" in out["page"] and "<script" in out["page"]
     assert out["script by cookie"] == 200 and out["outside static"] == 404
@@ -198,12 +199,11 @@ def test_another_sites_page_and_a_rebound_name_are_refused() -> None:
     request whose Host is not a loopback name (DNS rebinding) get 403; the page's own get in."""
     hub = Hub()
     _put(hub, _hello())
-    loop, runner, port = _serve(hub, token=None)
-    base = f"http://127.0.0.1:{port}"
 
-    async def run() -> dict[str, Any]:
+    async def run(base: str) -> dict[str, Any]:
         out: dict[str, Any] = {}
         async with aiohttp.ClientSession() as http:
+            port = base.rsplit(":", 1)[1]
             async with http.get(f"{base}/", headers={"Host": f"evil.example:{port}"}) as r:
                 out["rebound"] = r.status
             async with http.get(f"{base}/", headers={"Host": f"localhost:{port}"}) as r:
@@ -217,11 +217,7 @@ def test_another_sites_page_and_a_rebound_name_are_refused() -> None:
                 out["own ws"] = json.loads((await ws.receive(timeout=5)).data)["type"]
         return out
 
-    try:
-        out = loop.run_until_complete(run())
-    finally:
-        loop.run_until_complete(runner.cleanup())
-        loop.close()
+    out = _against_server(hub, None, run)
     assert out == {"rebound": 403, "localhost": 200, "foreign ws": 403, "own ws": "hello"}
 
 

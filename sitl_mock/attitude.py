@@ -69,6 +69,7 @@ class PathState(NamedTuple):
     spin_up: Array  # (n,) ArduPilot spool: 0..1 of spin_min
     limit: Array  # (n,) ArduPilot spool: the throttle ceiling
     drained: Array  # (n,) V the battery has dropped (ArduPilot)
+    weight: Array  # (n,) N the thrust curve was calibrated for (NaN: the plant's own weight)
 
 
 class AutopilotPath(NamedTuple):
@@ -76,12 +77,15 @@ class AutopilotPath(NamedTuple):
     s: PathState
 
 
-def new_path(kind: int, n: int, physics_hz: float) -> AutopilotPath:
+def new_path(kind: int, n: int, physics_hz: float, weight: Array | None = None) -> AutopilotPath:
+    """weight (n,) [N]: what each vehicle's thrust curve hovers (None: its own weight; a vehicle
+    with an unknown payload is heavier than its curve)."""
     every = max(1, round(physics_hz / LOOP_HZ))  # the nearest whole number of physics steps
     motors = ardupilot_motors() if kind == PATH_ARDUPILOT else px4_motors()
     z = np.zeros
     p = PathParams(kind, every, every / physics_hz, Px4Gains(), ArduGains(), motors, YAW_ACCEL_PER_UNIT)
-    s = PathState(new_px4_state(n), new_ardu_state(n), z((n, 3)), z(n), z(n), z((n, 3)), z(n), z(n), z(n))
+    w = np.full(n, np.nan) if weight is None else np.asarray(weight, dtype=np.float64).copy()
+    s = PathState(new_px4_state(n), new_ardu_state(n), z((n, 3)), z(n), z(n), z((n, 3)), z(n), z(n), z(n), w)
     return AutopilotPath(p, s)
 
 
@@ -134,7 +138,7 @@ def path_step(
         # Still on its legs while the thrust builds: the attitude is controlled, but nothing
         # integrates (PX4's land detector, ArduPilot's I terms reset until it has lifted off).
         touching = x[i, 2] <= ground_z[i] + 1e-6
-        weight = plant.mass[i] * GRAVITY
+        weight = plant.mass[i] * GRAVITY if np.isnan(st.weight[i]) else st.weight[i]
         if m == _ATTITUDE:
             throttle = sp_throttle[i]
             if ardu and p.ardu.angle_boost:

@@ -49,6 +49,9 @@ class FleetConfig:
     noise_att_rad: float = 0.0
     seed: int = 1
     airframe: Airframe = field(default_factory=Airframe)
+    # The mass the motors' thrust curve hovers at the hover throttle (None: the airframe's): a
+    # vehicle carrying an unknown payload is heavier than it was calibrated for.
+    calibrated_mass_kg: float | None = None
     onboard_log: str | None = None  # folder for each vehicle's onboard log (sitl_mock.onboardlog)
 
     def gcs_port(self) -> int:

@@ -84,14 +84,16 @@ class Fleet(FleetClock, FleetCommands, FleetTargets):
         self.spawn = np.asarray(spawn, dtype=np.float64).reshape(n, 3)
         self.state = new_state(self.spawn.copy(), yaw)
         self.plant = plant_params([cfg.airframe] * n)
-        self.weight = self.plant.mass * GRAVITY
+        # the weight the thrust curve was calibrated for: a payload does not make the motors stronger
+        calibrated = self.plant.mass if cfg.calibrated_mass_kg is None else np.full(n, cfg.calibrated_mass_kg)
+        self.weight = calibrated * GRAVITY
         companion_path = cfg.attitude == "companion"
         kind = (
             PATH_COMPANION
             if companion_path
             else (PATH_ARDUPILOT if cfg.personality == "ardupilot" else PATH_PX4)
         )
-        self.path = new_path(kind, n, cfg.physics_hz)
+        self.path = new_path(kind, n, cfg.physics_hz, self.weight)
         g = PAPER.attitude
         self.companion = CompanionGains(
             g.lam, g.sigma, g.ks, g.beta, cfg.td_r, np.array([2.0, 2.0, 1.0]), np.array([0.3, 0.3, 0.3])

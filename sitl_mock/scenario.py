@@ -23,7 +23,8 @@ A small YAML file, every key optional::
       wind_enu_m_s: [0, 0, 0]
       start: boot           # boot | offboard: times (and the faults' cut windows) count from
                             # when the whole fleet is offboard
-    airframe: {mass_kg: 0.65, rotors_reversible: false, ...}   # quadlink's airframe keys
+    airframe: {mass_kg: 0.65, rotors_reversible: false, ...}   # quadlink's airframe keys, and
+                            # calibrated_mass_kg: what the thrust curve hovers (a payload: less)
     onboard_log: logs/      # each vehicle's PX4 ULog / ArduPilot .bin here (--onboard-log);
                             # a relative folder is taken from the scenario file's folder
 """
@@ -152,7 +153,13 @@ def load(path: str | Path, n: int | None) -> dict[str, Any]:
             _fail(source, "disturbances.start", f"expected boot or offboard, got {start!r}")
         out["loads_start"] = start
     if "airframe" in data:
-        out["airframe"] = _airframe(source, data["airframe"] or {})
+        frame = dict(data["airframe"] or {})
+        if "calibrated_mass_kg" in frame:  # the thrust curve's, not the plant's
+            out["calibrated_mass_kg"] = _num(source, frame, "calibrated_mass_kg", 0.0, "airframe.")
+            if out["calibrated_mass_kg"] <= 0:
+                _fail(source, "airframe.calibrated_mass_kg", "expected a number > 0")
+            del frame["calibrated_mass_kg"]
+        out["airframe"] = _airframe(source, frame)
     if "onboard_log" in data:
         folder = data["onboard_log"]
         if not isinstance(folder, str) or not folder:

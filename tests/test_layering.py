@@ -89,7 +89,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("config",),  # schema and loading
     ("report", "view"),  # metrics, figures, html, progress; the fleet's web view
     ("companion", "fly", "sim"),  # the attitude loop beside a vehicle; quadlink fly; quadlink sim
-    ("replay",),  # rebuilds a flight with fly's own record and laws
+    ("replay", "sweep"),  # a flight rebuilt with fly's own record and laws; studies of many sims
     ("cli",),  # the composition root
     ("__main__",),
 ]

@@ -16,6 +16,7 @@ from quadlink.view.sockets import DEFAULT_PORT as DEFAULT_VIEW_PORT
 from .commands import _run_check, _run_fly, _run_replay, _run_sim
 from .companion import _companion_arguments, _run_companion
 from .exits import EXIT_FAILED, EXIT_USAGE
+from .sweep import run_sweep_command, sweep_arguments
 
 
 def _view_arguments(parser: argparse.ArgumentParser, what: str) -> None:
@@ -117,6 +118,13 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     )
     check.add_argument("--config", required=True, help="flight YAML")
     check.set_defaults(func=_run_check)
+    sweep = sub.add_parser(
+        "sweep",
+        help="how robust is a formation: Monte Carlo or grid studies over payload, wind, disturbances, gains",
+        description=_first_paragraph(_docstring("quadlink.sweep")),
+    )
+    sweep_arguments(sweep)
+    sweep.set_defaults(func=run_sweep_command)
     comp = sub.add_parser(
         "companion",
         help="the attitude RISE beside one vehicle: SET_ATTITUDE_TARGET in, torque out",

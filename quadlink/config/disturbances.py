@@ -8,7 +8,13 @@ Keys::
                    leader_torque:  {enabled: true, phase_s: 20, amplitude_nm, axes: xyz},
                    follower_pulse: {enabled: true, centers_s: [10, 60], width_s: 0.1,
                                     amplitude_m_s2, axes: xyz},
-                   wind_enu_m_s: [0, 0, 0], mass_scale: 1, inertia_scale: 1}
+                   wind_enu_m_s: [0, 0, 0], mass_scale: 1, inertia_scale: 1,
+                   recalibrated: false}
+
+mass_scale and inertia_scale are an unknown payload: the vehicle is heavier (or lighter) than
+its controllers are told, which keep the configured mass for their hover calibration, thrust
+map and limits. recalibrated: true is the other case, a vehicle re-calibrated with its payload:
+the controllers are told the true mass.
 """
 
 from __future__ import annotations
@@ -54,6 +60,7 @@ class DisturbanceConfig:
     wind_enu_m_s: Vec3
     mass_scale: float
     inertia_scale: float
+    recalibrated: bool = False
 
     def event_times(self) -> list[float]:
         """Disturbance onsets: the step and each pulse (the metrics' events)."""
@@ -104,6 +111,7 @@ def read_disturbances(root: Node, preset_override: str | None = None) -> Disturb
         wind_enu_m_s=node.vector("wind_enu_m_s", (0.0, 0.0, 0.0)),
         mass_scale=node.number("mass_scale", 1.0, positive=True),
         inertia_scale=node.number("inertia_scale", 1.0, positive=True),
+        recalibrated=node.boolean("recalibrated", False),
     )
     for sub in (step, torque, pulse):
         sub.finish()

@@ -32,6 +32,11 @@ def check_flyable(s: Scenario) -> None:
         raise QuadlinkError(
             f"{src}: flight.telemetry_hz: expected at least rates.outer_hz ({s.rates.outer_hz:g}), got {hz:g}"
         )
+    if s.disturbances.recalibrated:
+        raise QuadlinkError(
+            f"{src}: disturbances.recalibrated: applies to quadlink sim and sweep only; a flown vehicle "
+            "is recalibrated by its hover throttle (vehicles[].hover_throttle)"
+        )
     check_size(src, "duration_s", s.duration_s, fly_bytes_per_s(hz, len(s.vehicles)), "the flight")
     _check_links(s)
     _check_vehicle_keys(s)

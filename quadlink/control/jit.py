@@ -25,6 +25,8 @@ F = TypeVar("F", bound=Callable[..., Any])
 _KERNEL_FILES = (
     "quadlink/control/*.py",
     "quadlink/sim/engine.py",
+    "quadlink/sim/link.py",
+    "quadlink/sim/response.py",
     "quadlink/plant/dynamics.py",
     "quadlink/plant/disturbances.py",
     "sitl_mock/vehicle.py",

@@ -99,6 +99,7 @@ def sim_scenario(s: Scenario) -> dict[str, Any]:
         },
         "airframe": {
             "mass_kg": a.mass_kg * d.mass_scale,
+            "calibrated_mass_kg": a.mass_kg,  # an unknown payload: the motors are as calibrated
             "inertia_kg_m2": [x * d.inertia_scale for x in a.inertia_kg_m2],
             "drag_linear_n_s_m": list(a.drag_linear_n_s_m),
             "drag_angular_n_m_s": list(a.drag_angular_n_m_s),

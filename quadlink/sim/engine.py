@@ -29,6 +29,8 @@ from quadlink.control.pd import pd_step
 
 from ..plant.disturbances import Loads
 from ..plant.dynamics import PlantParams, mix, rk4_point_mass, rk4_quad
+from .link import LinkParams, LinkState, after_tick, before_tick, deliver, true_errors
+from .response import ResponseParams, ResponseState, respond
 
 Array = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -294,22 +296,49 @@ def run_steps(
     loads_point: Loads,
     s: State,
     rec: Record,
+    resume: bool,
+    lp: LinkParams,
+    ls: LinkState,
+    tb_now: Tables,
+    rp: ResponseParams,
+    rs: ResponseState,
 ) -> tuple[int, int, int]:
     """Advance plant steps k0 .. k1-1; returns (status, step, vehicle row) at the first
-    divergence, or (OK, k1, -1)."""
+    divergence, or (OK, k1, -1). resume: k0 is the step a divergence stopped at, whose
+    controller ticks, record and check are done: only its plant step is left. With a link
+    (``lp.on``, ``quadlink.sim.link``) tb is sampled a prediction horizon ahead of each tick
+    and tb_now at the tick (the errors recorded); without one both are the same tables. With a
+    response model (``rp.on``, ``quadlink.sim.response``) the quadrotors' attitude and thrust
+    follow it instead of the attitude RISE."""
     nq = c.n_quads
     x = s.x
     n = x.shape[0]
     for k in range(k0, k1):
         t = k * h
-        if k % outer_every == 0:
+        fresh = not (resume and k == k0)
+        if fresh and k % outer_every == 0:
             tick = k // outer_every
+            if lp.on:
+                before_tick(tick, t, h * outer_every, c.n_leaders, lp, ls, x)
             outer_tick(tick, 0.0 if tick == 0 else h * outer_every, c, tb, s)
-        if k % inner_every == 0:
-            inner_tick(k == 0, 0.0 if k == 0 else h * inner_every, c, s)
-        u, tau, sat = mix(s.u_cmd[:nq], s.tau_cmd[:nq], plant)
+            if lp.on:
+                after_tick(k, tick, h, c.n_leaders, nq, c.hover_thrust, lp, ls, x, s.eta_d, s.u_cmd, s.a_cmd)
+                s.err[:, :] = true_errors(
+                    x, c.n_leaders, c.leader_of, tb_now.ref_pos[tick][c.ref_of],
+                    tb_now.offset[tick][c.offset_of], tb_now.offset_rate[tick][c.offset_of],
+                )  # fmt: skip
+        if lp.on:
+            deliver(k, c.n_leaders, ls, s.eta_d, s.u_cmd, s.a_cmd)
+        if rp.on:  # an autopilot's loop as its model: no torque, the model's thrust
+            s.tau_cmd[:nq] = 0.0
+            thrust = respond(k, h, rp, rs, s.eta_d[:nq], s.u_cmd[:nq], x[:nq]) if fresh else rs.u.copy()
+            u, tau, sat = mix(thrust, s.tau_cmd[:nq], plant)
+        else:
+            if fresh and k % inner_every == 0:
+                inner_tick(k == 0, 0.0 if k == 0 else h * inner_every, c, s)
+            u, tau, sat = mix(s.u_cmd[:nq], s.tau_cmd[:nq], plant)
         s.att_res[:nq] = s.tau_cmd[:nq] - tau
-        if k % rec_every == 0:
+        if fresh and k % rec_every == 0:
             m = k // rec_every
             rec.t[m] = t
             rec.x[m] = x

@@ -23,6 +23,8 @@ from quadlink.report.progress import ProgressLine
 from ..plant.disturbances import Loads
 from ..plant.dynamics import GRAVITY, Airframe, PlantParams, plant_params
 from . import engine
+from .link import no_link
+from .response import no_response
 
 Array = NDArray[np.float64]
 
@@ -31,11 +33,36 @@ Progress = Callable[[float, float], None]
 
 @dataclass
 class Variation:
-    """Per-scenario randomization for batch runs (one entry per copy of the fleet)."""
+    """Per-scenario randomization for batch runs (one entry per copy of the fleet), on top of
+    what the scenario says. mass_scale is an unknown payload (the controllers keep the
+    configured mass unless ``disturbances.recalibrated``); inertia_scale None: inertia scales
+    with the mass. The amplitudes, when given, replace the scenario's (N, N m, m/s^2)."""
 
     mass_scale: float = 1.0
     wind_enu_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     disturbance_scale: float = 1.0
+    inertia_scale: float | None = None
+    step_n: float | None = None
+    torque_nm: float | None = None
+    pulse_m_s2: float | None = None
+    link_seed: int = 0  # the copy's link draws (``quadlink.sim.link``)
+    # an autopilot's attitude loop as its response (``quadlink.sim.response``) [s]; None: the
+    # paper's attitude RISE flies the vehicle (any one given: the others from attitude.model)
+    dead_time_s: float | None = None
+    time_constant_s: float | None = None
+    thrust_dead_time_s: float | None = None
+    thrust_time_constant_s: float | None = None
+
+    def has_response(self) -> bool:
+        return any(
+            v is not None
+            for v in (
+                self.dead_time_s,
+                self.time_constant_s,
+                self.thrust_dead_time_s,
+                self.thrust_time_constant_s,
+            )
+        )
 
 
 @dataclass
@@ -80,23 +107,40 @@ def airframe_of(s: Scenario) -> Airframe:
     )
 
 
-def _loads(s: Scenario, rows: Sequence[str], scale: Array, wind: Array) -> Loads:
+def _amplitudes(s: Scenario, v: Variation) -> tuple[Array, Array, Array]:
+    """A copy's (step N, torque N m, pulse m/s^2) amplitude vectors on the axes they act on."""
+    d = s.disturbances
+    step = v.step_n if v.step_n is not None else (d.step_amplitude_n if d.step_enabled else 0.0)
+    torque = v.torque_nm if v.torque_nm is not None else (d.torque_amplitude_nm if d.torque_enabled else 0.0)
+    pulse = v.pulse_m_s2 if v.pulse_m_s2 is not None else (d.pulse_amplitude_m_s2 if d.pulse_enabled else 0.0)
+    k = v.disturbance_scale
+    return (
+        k * step * np.asarray(d.step_axes),
+        k * torque * np.asarray(d.torque_axes),
+        k * pulse * np.asarray(d.pulse_axes),
+    )
+
+
+def _loads(
+    s: Scenario, rows: Sequence[str], variations: Sequence[Variation], var_of_row: Array, wind: Array
+) -> Loads:
     """Loads for vehicles with the given roles; leaders get d_xi and d_eta, followers d_F."""
     d = s.disturbances
     n = len(rows)
     lead = np.array([r == "leader" for r in rows], dtype=np.float64)[:, None]
-    step = (d.step_amplitude_n if d.step_enabled else 0.0) * np.asarray(d.step_axes)
-    torque = (d.torque_amplitude_nm if d.torque_enabled else 0.0) * np.asarray(d.torque_axes)
-    pulse = (d.pulse_amplitude_m_s2 if d.pulse_enabled else 0.0) * np.asarray(d.pulse_axes)
-    centers = np.asarray(d.pulse_centers_s, dtype=np.float64) if d.pulse_enabled else np.zeros(0)
+    amps = [_amplitudes(s, v) for v in variations]
+    step, torque, pulse = (np.array([amps[c][j] for c in var_of_row]).reshape(n, 3) for j in range(3))
+    # the pulse times are the scenario's whoever's amplitude is given
+    any_pulse = d.pulse_enabled or any(v.pulse_m_s2 is not None for v in variations)
+    centers = np.asarray(d.pulse_centers_s, dtype=np.float64) if any_pulse else np.zeros(0)
     return Loads(
         step_time=d.step_time_s,
-        step_amp=lead * step * scale[:, None],
+        step_amp=lead * step,
         torque_phase=d.torque_phase_s,
-        torque_amp=lead * torque * scale[:, None],
+        torque_amp=lead * torque,
         pulse_centers=centers,
         pulse_width=d.pulse_width_s,
-        pulse_amp=(1.0 - lead) * pulse * scale[:, None],
+        pulse_amp=(1.0 - lead) * pulse,
         wind=np.ascontiguousarray(wind.reshape(n, 3)),
     )
 
@@ -134,21 +178,25 @@ class _Fleet:
         var_of_row = np.array(
             [i for i in range(copies) for _ in range(nL1)] + [i for i in range(copies) for _ in range(nF1)]
         )
-        mass_scale = np.array([variations[i].mass_scale for i in var_of_row]) * s.disturbances.mass_scale
-        inertia_scale = mass_scale / s.disturbances.mass_scale * s.disturbances.inertia_scale
+        d = s.disturbances
+        own_mass = np.array([variations[i].mass_scale for i in var_of_row])
+        own_inertia = np.array(
+            [variations[i].mass_scale if variations[i].inertia_scale is None else variations[i].inertia_scale
+             for i in var_of_row]
+        )  # fmt: skip
+        mass_scale = own_mass * d.mass_scale
         af = airframe_of(s)
-        full = plant_params([af] * n, mass_scale, inertia_scale)
+        full = plant_params([af] * n, mass_scale, own_inertia * d.inertia_scale)
         self.plant = _subset(full, slice(0, self.n_quads))
-        dist_scale = np.array([variations[i].disturbance_scale for i in var_of_row])
-        wind = np.array([variations[i].wind_enu_m_s for i in var_of_row]) + np.asarray(
-            s.disturbances.wind_enu_m_s
-        )
-        loads = _loads(s, self.roles, dist_scale, wind)
+        wind = np.array([variations[i].wind_enu_m_s for i in var_of_row]) + np.asarray(d.wind_enu_m_s)
+        loads = _loads(s, self.roles, variations, var_of_row, wind)
         self.loads_quad = _rows(loads, slice(0, self.n_quads))
         self.loads_point = _rows(loads, slice(self.n_quads, n))
-        # The hover calibration is the vehicle's true weight: a calibrated hover throttle.
-        weight = full.mass * GRAVITY
-        self.weight = weight
+        # What the controllers are told a vehicle weighs (hover calibration, thrust map and
+        # limits): the configured mass, a payload being unknown, unless it was re-calibrated.
+        told = mass_scale if d.recalibrated else np.ones(n)
+        self.weight = s.airframe.mass_kg * GRAVITY * told
+        self.copy_of = var_of_row
         spawn = np.array(
             [v.spawn_enu_m for v in leaders] * copies + [v.spawn_enu_m for v in followers] * copies
         )
@@ -161,7 +209,7 @@ class _Fleet:
         self.nL, self.nF, self.n = nL, nF, n
 
 
-def sim_gains(s: Scenario) -> GainSet:
+def sim_gains(s: Scenario, loop_delay_s: float = 0.0) -> GainSet:
     """The gains the run flies: ``gains: auto`` derives them (``control.gain_rule``) for the
     config's attitude response at this run's rate and no link delay (the engine has none);
     with attitude.loop: autopilot and no model, PX4's. The engine's vehicles fly the paper's
@@ -169,11 +217,11 @@ def sim_gains(s: Scenario) -> GainSet:
     if not s.gains_auto:
         return s.gains
     response = s.attitude.response("px4")
-    return derive(s.gains, response, 0.0, 1.0 / s.rates.outer_hz, s.airframe.mass_kg).gains
+    return derive(s.gains, response, loop_delay_s, 1.0 / s.rates.outer_hz, s.airframe.mass_kg).gains
 
 
-def _control(s: Scenario, f: _Fleet) -> engine.Control:
-    g = sim_gains(s)
+def _control(s: Scenario, f: _Fleet, loop_delay_s: float = 0.0) -> engine.Control:
+    g = sim_gains(s, loop_delay_s)
     lim = s.limits
     return engine.Control(
         n_leaders=f.nL,
@@ -210,8 +258,9 @@ def _control(s: Scenario, f: _Fleet) -> engine.Control:
     )
 
 
-def _tables(s: Scenario, n_ticks: int, outer_dt: float) -> engine.Tables:
-    t = np.arange(n_ticks, dtype=np.float64) * outer_dt
+def _tables(s: Scenario, n_ticks: int, outer_dt: float, ahead_s: float = 0.0) -> engine.Tables:
+    """The reference and slots at every outer tick, or ahead_s after it (a link's prediction)."""
+    t = np.arange(n_ticks, dtype=np.float64) * outer_dt + ahead_s
     ref = s.reference(t)
     off, off_rate = s.formation.offsets(t)
     return engine.Tables(
@@ -313,7 +362,8 @@ def simulate(
     def run(k0: int, k1: int) -> tuple[int, int, int]:
         return engine.run_steps(  # type: ignore[no-any-return]
             k0, k1, h, outer_every, inner_every, rec_every, ctl, tables, fleet.plant,
-            fleet.loads_quad, fleet.loads_point, state, rec,
+            fleet.loads_quad, fleet.loads_point, state, rec, False, *no_link(fleet.n), tables,
+            *no_response(fleet.n_quads),
         )  # fmt: skip
 
     t0 = time.perf_counter()

@@ -22,16 +22,41 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _argv(samples: int, duration: float, out: Path) -> list[str]:
     argv = [sys.executable, "-m", "quadlink", "sweep", "--config", str(ROOT / "configs" / "paper.yaml")]
-    argv += ["--followers", "quadrotor", "--vary", "rates.attitude_hz=2000:2000", "--vary", "rates.plant_hz=2000:2000"]
-    argv += ["--vary", "payload=0.7:1.3", "--vary", "wind_speed_m_s=0:3", "--vary", "disturbance_scale=0.5:1.5"]
-    argv += ["--samples", str(samples), "--duration", f"{duration:g}", "--out", str(out), "--quiet", "--no-figures"]
+    argv += [
+        "--followers",
+        "quadrotor",
+        "--vary",
+        "rates.attitude_hz=2000:2000",
+        "--vary",
+        "rates.plant_hz=2000:2000",
+    ]
+    argv += [
+        "--vary",
+        "payload=0.7:1.3",
+        "--vary",
+        "wind_speed_m_s=0:3",
+        "--vary",
+        "disturbance_scale=0.5:1.5",
+    ]
+    argv += [
+        "--samples",
+        str(samples),
+        "--duration",
+        f"{duration:g}",
+        "--out",
+        str(out),
+        "--quiet",
+        "--no-figures",
+    ]
     return argv
 
 
 def _run(samples: int, duration: float, extra: list[str]) -> float:
     with tempfile.TemporaryDirectory(prefix="bench_sweep_") as tmp:
         t0 = time.perf_counter()
-        subprocess.run([*_argv(samples, duration, Path(tmp) / "out"), *extra], check=True, capture_output=True)
+        subprocess.run(
+            [*_argv(samples, duration, Path(tmp) / "out"), *extra], check=True, capture_output=True
+        )
         return time.perf_counter() - t0
 
 
@@ -42,7 +67,10 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=1, help="runs per case; the best is reported")
     args = ap.parse_args()
     _run(2, 0.5, ["--workers", "1"])  # compile (or load) the kernels once
-    cases: list[tuple[str, list[str]]] = [("1 local worker", ["--workers", "1"]), ("2 local workers", ["--workers", "2"])]
+    cases: list[tuple[str, list[str]]] = [
+        ("1 local worker", ["--workers", "1"]),
+        ("2 local workers", ["--workers", "2"]),
+    ]
     cluster = None
     try:
         from dask.distributed import LocalCluster
@@ -62,7 +90,9 @@ def main() -> None:
     one = walls["1 local worker"]
     for name, wall in walls.items():
         rate = args.samples * args.duration / wall
-        rows.append([name, f"{args.samples} x {args.duration:g}", f"{wall:.1f}", f"{rate:.1f}", f"{one / wall:.2f}x"])
+        rows.append(
+            [name, f"{args.samples} x {args.duration:g}", f"{wall:.1f}", f"{rate:.1f}", f"{one / wall:.2f}x"]
+        )
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     for k, row in enumerate(rows):
         print("  ".join(c.ljust(w) for c, w in zip(row, widths, strict=True)))

@@ -7,6 +7,7 @@ for more than 40 s at 585 MB); the figures that matter are the exit code and the
 from __future__ import annotations
 
 import random
+import shutil
 import subprocess
 import sys
 import time
@@ -24,7 +25,10 @@ from sitl_mock.scenario import load as load_fleet_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 # quadlink's configs (configs/sitl-mock-*.yaml are sitl_mock scenarios, fuzzed as those below)
-CONFIGS = sorted(p for p in (ROOT / "configs").glob("*.yaml") if not p.name.startswith("sitl-mock"))
+CONFIGS = sorted(
+    p for p in (ROOT / "configs").glob("*.yaml") if not p.name.startswith(("sitl-mock", "sweep-"))
+)
+STUDIES = sorted((ROOT / "configs").glob("sweep-*.yaml"))  # quadlink sweep's study files
 FORMATION = (ROOT / "configs" / "formation.yaml").read_text(encoding="utf-8")
 PX4 = (ROOT / "configs" / "px4-sitl.yaml").read_text(encoding="utf-8")
 HANG_S = 30.0  # a hang detector only: every one of these answers in about a second
@@ -353,3 +357,30 @@ def test_mutated_fleet_scenarios_load_or_refuse(tmp_path: Path) -> None:
             load_fleet_scenario(path, None)
         except QuadlinkError as exc:
             assert str(exc).startswith(f"{path}: ") and "\n" not in str(exc) and len(str(exc)) < 500
+
+
+@pytest.mark.parametrize("study", STUDIES, ids=[p.stem for p in STUDIES])
+def test_mutated_study_files_load_or_refuse_in_one_line(tmp_path: Path, study: Path) -> None:
+    """A study file (quadlink sweep) is input too: mutated, it is read or refused in one line
+    naming it, and the scenario it names is read as a config is."""
+    from quadlink.sweep.spec import read_sweep_file
+
+    shutil.copy(ROOT / "configs" / "paper.yaml", tmp_path / "paper.yaml")
+    rng = random.Random(f"boundary-{study.stem}")
+    text = study.read_text(encoding="utf-8")
+    path = tmp_path / study.name
+    outcomes = {"loaded": 0, "refused": 0}
+    for _ in range(100):
+        mutated = text
+        for _ in range(rng.randint(1, 3)):
+            mutated = _mutate(mutated, rng)
+        path.write_text(mutated, encoding="utf-8")
+        try:
+            fields = read_sweep_file(str(path))
+            load_scenario(fields["config"] if fields else path)
+            outcomes["loaded"] += 1
+        except QuadlinkError as exc:
+            msg = str(exc)
+            assert msg.startswith(str(tmp_path)) and "\n" not in msg and len(msg) < 500, msg
+            outcomes["refused"] += 1
+    assert outcomes["loaded"] > 0 and outcomes["refused"] > 0, outcomes

@@ -205,7 +205,18 @@ def test_check_fly_agrees_with_quadlink_fly_over_sitl_mock(tmp_path: Path) -> No
     out = tmp_path / "check"
     argv = [sys.executable, "-m", "quadlink", "sweep", "--config", str(ROOT / "configs" / "formation.yaml")]
     argv += ["--vary", "payload=1.05:1.1", "--vary", "wind_speed_m_s=1:2", "--vary", "delay_s=0.008:0.012"]
-    argv += ["--samples", "1", "--duration", "20", "--check-fly", "1", "--out", str(out), "--quiet", "--no-figures"]
+    argv += [
+        "--samples",
+        "1",
+        "--duration",
+        "20",
+        "--check-fly",
+        "1",
+        "--out",
+        str(out),
+        "--quiet",
+        "--no-figures",
+    ]
     done = subprocess.run(argv, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stdout + done.stderr
     [r] = json.loads((out / "check_fly.json").read_text())

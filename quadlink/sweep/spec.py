@@ -171,4 +171,8 @@ def read_sweep_file(path: str) -> dict[str, Any] | None:
     tol.finish()
     node.finish()
     root.finish()
+    try:
+        check_spec(SweepSpec(**out))
+    except QuadlinkError as exc:
+        raise QuadlinkError(f"{path}: sweep: {exc}") from None
     return out

@@ -10,29 +10,45 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from quadlink.control.jit import kernel
+from quadlink.control.jit import Elem, inline_kernel, kernel
 from quadlink.control.timestep import Clock
 
 Array = NDArray[np.float64]
+
+TWO_PI = 2.0 * np.pi
 
 
 @kernel
 def wrap_pi(a: Array) -> Array:
     """Wrap angles to [-pi, pi)."""
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
+    return (a + np.pi) % TWO_PI - np.pi
+
+
+@inline_kernel
+def wrap_angle(a: float) -> float:
+    """``wrap_pi`` of one angle, bit for bit: the modulo (the costly part) is skipped where it
+    would return its operand unchanged, which is nearly always."""
+    b = a + np.pi
+    if not 0.0 <= b < TWO_PI:
+        b = b % TWO_PI
+    return b - np.pi
+
+
+@inline_kernel
+def td_law(x1: Elem, x2: Elem, err: Elem, r: float, dt: float) -> tuple[Elem, Elem, Elem]:
+    """One Euler step of Eq. (12) on values or arrays: (x1, x2, dx2/dt) after it. err is the
+    tracking error x1 - target, already wrapped to [-pi, pi) so that a yaw setpoint crossing
+    +-pi is tracked the short way round (roll and pitch never reach the wrap)."""
+    accel = -r * np.sign(err + x2 * np.abs(x2) / (2.0 * r))
+    return x1 + dt * x2, x2 + dt * accel, accel
 
 
 @kernel
 def td_step(x1: Array, x2: Array, target: Array, r: float, dt: float) -> Array:
-    """One Euler step of Eq. (12) on (n, 3) states, in place; returns dx2/dt.
-
-    The tracking error x1 - target is wrapped to [-pi, pi) so that a yaw setpoint crossing
-    +-pi is tracked the short way round; roll and pitch never reach the wrap.
-    """
-    err = wrap_pi(x1 - target)
-    accel = -r * np.sign(err + x2 * np.abs(x2) / (2.0 * r))
-    x1 += dt * x2
-    x2 += dt * accel
+    """One Euler step of Eq. (12) on (n, 3) states, in place; returns dx2/dt."""
+    x1_next, x2_next, accel = td_law(x1, x2, wrap_pi(x1 - target), r, dt)
+    x1[:] = x1_next
+    x2[:] = x2_next
     return accel
 
 

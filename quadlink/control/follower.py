@@ -10,15 +10,42 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from quadlink.control.jit import kernel
+from quadlink.control.jit import inline_kernel, kernel
 from quadlink.control.timestep import Clock
 
 from .constants import GRAVITY
-from .inverter import Bound, invert, limit_thrust_vector
+from .inverter import Bound, Vec3, invert, limit_thrust_vector
 from .ismc import IsmcGains, ismc_step
 from .leader import Limits
 
 Array = NDArray[np.float64]
+
+
+@inline_kernel
+def formation_error_row(
+    pos_leader: Vec3,
+    vel_leader: Vec3,
+    yaw_leader: float,
+    yaw_rate_leader: float,
+    offset: Vec3,
+    offset_rate: Vec3,
+    pos: Vec3,
+    vel: Vec3,
+) -> tuple[Vec3, Vec3]:
+    """``formation_error`` of one follower: (e, de/dt)."""
+    c = np.cos(yaw_leader)
+    s = np.sin(yaw_leader)
+    d0 = c * offset[0] - s * offset[1]
+    d1 = s * offset[0] + c * offset[1]
+    d0_dot = c * offset_rate[0] - s * offset_rate[1] - yaw_rate_leader * d1
+    d1_dot = s * offset_rate[0] + c * offset_rate[1] + yaw_rate_leader * d0
+    e = (pos_leader[0] + d0 - pos[0], pos_leader[1] + d1 - pos[1], pos_leader[2] + offset[2] - pos[2])
+    e_dot = (
+        vel_leader[0] + d0_dot - vel[0],
+        vel_leader[1] + d1_dot - vel[1],
+        vel_leader[2] + offset_rate[2] - vel[2],
+    )
+    return e, e_dot
 
 
 @kernel
@@ -36,28 +63,46 @@ def formation_error(
 
     offset d and its rate are in the leader's heading frame (x forward, y left, z up).
     """
-    c = np.cos(yaw_leader)
-    s = np.sin(yaw_leader)
     n = pos.shape[0]
-    d_w = np.empty((n, 3))
-    d_w_dot = np.empty((n, 3))
-    d_w[:, 0] = c * offset[:, 0] - s * offset[:, 1]
-    d_w[:, 1] = s * offset[:, 0] + c * offset[:, 1]
-    d_w[:, 2] = offset[:, 2]
-    d_w_dot[:, 0] = c * offset_rate[:, 0] - s * offset_rate[:, 1] - yaw_rate_leader * d_w[:, 1]
-    d_w_dot[:, 1] = s * offset_rate[:, 0] + c * offset_rate[:, 1] + yaw_rate_leader * d_w[:, 0]
-    d_w_dot[:, 2] = offset_rate[:, 2]
-    return pos_leader + d_w - pos, vel_leader + d_w_dot - vel
+    e = np.empty((n, 3))
+    e_dot = np.empty((n, 3))
+    for i in range(n):
+        ei, ei_dot = formation_error_row(
+            _row(pos_leader, i),
+            _row(vel_leader, i),
+            yaw_leader[i],
+            yaw_rate_leader[i],
+            _row(offset, i),
+            _row(offset_rate, i),
+            _row(pos, i),
+            _row(vel, i),
+        )
+        for j in range(3):
+            e[i, j] = ei[j]
+            e_dot[i, j] = ei_dot[j]
+    return e, e_dot
+
+
+@inline_kernel
+def _row(a: Array, i: int) -> Vec3:
+    return a[i, 0], a[i, 1], a[i, 2]
+
+
+@inline_kernel
+def thrust_vector_row(accel: Vec3, hover_thrust_n: float) -> Vec3:
+    """``accel_to_thrust_vector`` of one vehicle."""
+    scale = hover_thrust_n / GRAVITY
+    return (accel[0] + 0.0) * scale, (accel[1] + 0.0) * scale, (accel[2] + 0.0 + GRAVITY) * scale
 
 
 @kernel
 def accel_to_thrust_vector(accel: Array, hover_thrust_n: Array) -> Array:
     """Thrust vector [N] (n, 3) that gives world acceleration accel (n, 3) to a vehicle whose
     hover thrust is hover_thrust_n (n,)."""
-    v = accel + 0.0
-    v[:, 2] += GRAVITY
-    for j in range(3):
-        v[:, j] *= hover_thrust_n / GRAVITY
+    n = accel.shape[0]
+    v = np.empty((n, 3))
+    for i in range(n):
+        v[i, 0], v[i, 1], v[i, 2] = thrust_vector_row(_row(accel, i), hover_thrust_n[i])
     return v
 
 

@@ -14,13 +14,43 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from quadlink.control.jit import kernel
+from quadlink.control.jit import inline_kernel, kernel
 
 Array = NDArray[np.float64]
 Bound = float | Array  # a thrust bound [N]: one for all vehicles, or one each (n,)
+Vec3 = tuple[float, float, float]
 
 TILT_LIMITED = 1
 THRUST_LIMITED = 2
+
+
+@inline_kernel
+def limit_row(
+    v: Vec3, tilt_max: float, sin_tilt: float, cos_tilt: float, u_min: float, u_max: float
+) -> tuple[Vec3, float]:
+    """``limit_thrust_vector`` of one vector: (v limited, flags). sin_tilt and cos_tilt are
+    those of tilt_max, computed once by the caller for all its rows."""
+    v0, v1, v2 = v
+    flags = 0.0
+    if tilt_max < np.pi:
+        h = np.sqrt(v0**2 + v1**2)
+        if np.arctan2(h, v2) > tilt_max:
+            # Nearest point on the cone's surface; the apex when v points into the polar cone.
+            p = np.maximum(h * sin_tilt + v2 * cos_tilt, 0.0)
+            scale_h = p * sin_tilt / np.maximum(h, 1e-300) if h > 0.0 else 0.0
+            v0, v1, v2 = v0 * scale_h, v1 * scale_h, p * cos_tilt
+            flags += TILT_LIMITED
+        # else v is passed on bit for bit: the anti-windup would read rounding noise as a limit
+    u = np.sqrt(v0**2 + v1**2 + v2**2)
+    low = u < u_min
+    high = u > u_max
+    scale = u_max / np.maximum(u, 1e-300) if high else 1.0
+    # Below the floor, keep the horizontal demand and make up the rest vertically: the
+    # direction of a nearly zero v is noise, and scaling it up would command a wild tilt.
+    v2 = np.sqrt(np.maximum(u_min * u_min - (v0**2 + v1**2), 0.0)) if low else v2 * scale
+    if low or high:
+        flags += THRUST_LIMITED
+    return (v0 * scale, v1 * scale, v2), flags
 
 
 @kernel
@@ -32,36 +62,29 @@ def limit_thrust_vector(v: Array, tilt_max: float, u_min: Bound, u_max: Bound) -
     TILT_LIMITED and THRUST_LIMITED, as float for array arithmetic.
     """
     n = v.shape[0]
-    out = v.copy()
-    flags = np.zeros(n)
-    if tilt_max < np.pi:
-        sa = np.sin(tilt_max)
-        ca = np.cos(tilt_max)
-        h = np.sqrt(v[:, 0] ** 2 + v[:, 1] ** 2)
-        over = np.arctan2(h, v[:, 2]) > tilt_max
-        # Nearest point on the cone's surface; the apex when v points into the polar cone.
-        p = np.maximum(h * sa + v[:, 2] * ca, 0.0)
-        h_new = np.where(over, p * sa, h)
-        scale_h = np.where(h > 0.0, h_new / np.maximum(h, 1e-300), 0.0)
-        # np.where, not a multiply by h/h: an untouched v must come out bit for bit, or the
-        # anti-windup would read rounding noise as a limit.
-        out[:, 0] = np.where(over, v[:, 0] * scale_h, v[:, 0])
-        out[:, 1] = np.where(over, v[:, 1] * scale_h, v[:, 1])
-        out[:, 2] = np.where(over, p * ca, v[:, 2])
-        flags += np.where(over, float(TILT_LIMITED), 0.0)
-    u = np.sqrt(out[:, 0] ** 2 + out[:, 1] ** 2 + out[:, 2] ** 2)
-    low = u < u_min
-    high = u > u_max
-    # Below the floor, keep the horizontal demand and make up the rest vertically: the
-    # direction of a nearly zero v is noise, and scaling it up would command a wild tilt.
-    h2 = out[:, 0] ** 2 + out[:, 1] ** 2
-    z_floor = np.sqrt(np.maximum(u_min * u_min - h2, 0.0))
-    scale = np.where(high, u_max / np.maximum(u, 1e-300), 1.0)
-    out[:, 0] = out[:, 0] * scale
-    out[:, 1] = out[:, 1] * scale
-    out[:, 2] = np.where(low, z_floor, out[:, 2] * scale)
-    flags += np.where(low | high, float(THRUST_LIMITED), 0.0)
+    out = np.empty((n, 3))
+    flags = np.empty(n)
+    lo = np.empty(n)
+    hi = np.empty(n)
+    lo[:] = u_min
+    hi[:] = u_max
+    sin_tilt, cos_tilt = np.sin(tilt_max), np.cos(tilt_max)
+    for i in range(n):
+        o, flags[i] = limit_row((v[i, 0], v[i, 1], v[i, 2]), tilt_max, sin_tilt, cos_tilt, lo[i], hi[i])
+        out[i, 0], out[i, 1], out[i, 2] = o
     return out, flags
+
+
+@inline_kernel
+def invert_row(v: Vec3, yaw_d: float) -> tuple[float, float, float]:
+    """``invert`` of one vector: (phi_d, theta_d, u)."""
+    v0, v1, v2 = v
+    u = np.sqrt(v0**2 + v1**2 + v2**2)
+    s = np.sin(yaw_d)
+    c = np.cos(yaw_d)
+    ratio = (v0 * s - v1 * c) / np.maximum(u, 1e-12)
+    phi = np.arcsin(np.minimum(np.maximum(ratio, -1.0), 1.0))
+    return phi, np.arctan2(v0 * c + v1 * s, v2), u
 
 
 @kernel
@@ -72,14 +95,11 @@ def invert(v: Array, yaw_d: Array) -> tuple[Array, Array]:
     equals Eq. (11)'s atan for v_z > 0 and stays consistent with Eq. (10) at v_z = 0.
     """
     n = v.shape[0]
-    u = np.sqrt(v[:, 0] ** 2 + v[:, 1] ** 2 + v[:, 2] ** 2)
-    s = np.sin(yaw_d)
-    c = np.cos(yaw_d)
-    ratio = (v[:, 0] * s - v[:, 1] * c) / np.maximum(u, 1e-12)
+    u = np.empty(n)
     eta = np.empty((n, 3))
-    eta[:, 0] = np.arcsin(np.minimum(np.maximum(ratio, -1.0), 1.0))
-    eta[:, 1] = np.arctan2(v[:, 0] * c + v[:, 1] * s, v[:, 2])
-    eta[:, 2] = yaw_d
+    for i in range(n):
+        eta[i, 0], eta[i, 1], u[i] = invert_row((v[i, 0], v[i, 1], v[i, 2]), yaw_d[i])
+        eta[i, 2] = yaw_d[i]
     return eta, u
 
 

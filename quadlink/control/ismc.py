@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from quadlink.control.jit import kernel
+from quadlink.control.jit import Elem, inline_kernel, kernel
 from quadlink.control.timestep import Clock
 
 Array = NDArray[np.float64]
@@ -47,6 +47,29 @@ class IsmcGains:
         return np.asarray(dt, dtype=np.float64) * self.adapt
 
 
+@inline_kernel
+def ismc_law(
+    p_hat: Elem,
+    e: Elem,
+    e_dot: Elem,
+    dt: float | Elem,
+    mu: Elem,
+    k: Elem,
+    c: Elem,
+    eps: Elem,
+    residual: Elem,
+) -> tuple[Elem, Elem]:
+    """One sampled ISMC update on values or arrays: (P after the step, the command u_F).
+
+    residual is what a downstream limiter cut off the previous command (zero if nothing):
+    an axis whose update (of sign s) would push further into the limit is held.
+    """
+    s = e_dot + mu * e
+    free = s * residual <= 0.0
+    p_hat = p_hat + dt * s * free
+    return p_hat, mu * e_dot + k * s + (c + eps) * np.tanh(s) + p_hat
+
+
 @kernel
 def ismc_step(
     p_hat: Array,
@@ -59,15 +82,10 @@ def ismc_step(
     eps: Array,
     residual: Array,
 ) -> Array:
-    """One sampled ISMC update on (n, 3) arrays; p_hat is updated in place.
-
-    residual is what a downstream limiter cut off the previous command (zero if nothing):
-    an axis whose update (of sign s) would push further into the limit is held.
-    """
-    s = e_dot + mu * e
-    free = (s * residual <= 0.0).astype(np.float64)
-    p_hat += dt * s * free
-    return mu * e_dot + k * s + (c + eps) * np.tanh(s) + p_hat
+    """``ismc_law`` on (n, 3) arrays (gains (3,)), p_hat updated in place; returns u_F."""
+    p_next, out = ismc_law(p_hat, e, e_dot, dt, mu, k, c, eps, residual)
+    p_hat[:] = p_next
+    return out
 
 
 class Ismc:

@@ -15,7 +15,16 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
+import numpy as np
+from numpy.typing import NDArray
+
 F = TypeVar("F", bound=Callable[..., Any])
+
+# An elementwise law is written once for a value or an array of values alike (numpy's
+# operators and ufuncs take both, compiled or not): the flight loop's kernels call it on
+# (n, 3) arrays, the offline simulator's fused loop on one element at a time, which
+# allocates nothing (an array expression in a compiled loop allocates its result).
+Elem = TypeVar("Elem", float, NDArray[np.float64])
 
 # numba's on-disk cache checks only the timestamp of a function's own file, so a kernel whose
 # callee changed in another module would load stale machine code. Keying the cache folder

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from quadlink.control.jit import kernel
+from quadlink.control.jit import Elem, inline_kernel
 
 Array = NDArray[np.float64]
 
@@ -25,7 +25,7 @@ class PdGains:
             object.__setattr__(self, name, value)
 
 
-@kernel
-def pd_step(e: Array, e_dot: Array, kp: Array, kd: Array) -> Array:
-    """Kp e + Kd de/dt on (n, 3) arrays."""
+@inline_kernel
+def pd_step(e: Elem, e_dot: Elem, kp: Elem, kd: Elem) -> Elem:
+    """Kp e + Kd de/dt on values or (n, 3) arrays."""
     return kp * e + kd * e_dot

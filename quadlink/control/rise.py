@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from quadlink.control.jit import kernel
+from quadlink.control.jit import Elem, inline_kernel, kernel
 from quadlink.control.timestep import Clock
 
 Array = NDArray[np.float64]
@@ -44,6 +44,35 @@ class RiseGains:
             object.__setattr__(self, name, value)
 
 
+@inline_kernel
+def rise_law(
+    integral: Elem,
+    e2_0: Elem,
+    e1: Elem,
+    e1_dot: Elem,
+    dt: float,
+    lam: Elem,
+    sigma: Elem,
+    ks: Elem,
+    beta: Elem,
+    residual: Elem,
+) -> tuple[Elem, Elem]:
+    """One sampled RISE update on values or arrays: (integral after the step, the output).
+
+    The integral takes a right-endpoint step of length dt [s]. e2_0 is e2 at the law's
+    start. residual is what a downstream limiter cut off the previous output (zero when
+    nothing was limited): an axis whose integrand would push further into that limit is held
+    (conditional-integration anti-windup). Every integrand term has the sign of e2, so the
+    test is e2 * residual > 0.
+    """
+    e2 = e1_dot + lam * e1
+    k1 = ks + 1.0
+    rate = k1 * sigma * e2 + beta * np.tanh(e2)
+    free = e2 * residual <= 0.0
+    integral = integral + dt * rate * free
+    return integral, k1 * (e2 - e2_0) + integral
+
+
 @kernel
 def rise_step(
     integral: Array,
@@ -57,20 +86,11 @@ def rise_step(
     beta: Array,
     residual: Array,
 ) -> Array:
-    """One sampled RISE update; returns the law's output, shape (n, 3).
-
-    integral (n, 3) is updated in place by a right-endpoint step of length dt [s].
-    e2_0 (n, 3) is e2 at the law's start. residual (n, 3) is what a downstream limiter cut
-    off the previous output (zero when nothing was limited): an axis whose integrand would
-    push further into that limit is held (conditional-integration anti-windup). Every
-    integrand term has the sign of e2, so the test is e2 * residual > 0.
-    """
-    e2 = e1_dot + lam * e1
-    k1 = ks + 1.0
-    rate = k1 * sigma * e2 + beta * np.tanh(e2)
-    free = (e2 * residual <= 0.0).astype(np.float64)
-    integral += dt * rate * free
-    return k1 * (e2 - e2_0) + integral
+    """``rise_law`` on (n, 3) arrays (gains (3,)), the integral updated in place; returns the
+    law's output, shape (n, 3)."""
+    integral_next, out = rise_law(integral, e2_0, e1, e1_dot, dt, lam, sigma, ks, beta, residual)
+    integral[:] = integral_next
+    return out
 
 
 class Rise:

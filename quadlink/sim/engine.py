@@ -14,18 +14,14 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from quadlink.control import kernel
-from quadlink.control.attitude import attitude_pd, attitude_rise
-from quadlink.control.differentiator import wrap_pi
-from quadlink.control.follower import (
-    accel_to_thrust_vector,
-    follower_ismc_outer,
-    formation_error,
-)
-from quadlink.control.inverter import invert, limit_thrust_vector
-from quadlink.control.ismc import ismc_step
-from quadlink.control.leader import leader_pd_outer, leader_rise_outer
+from quadlink.control import inline_kernel, kernel
+from quadlink.control.constants import GRAVITY
+from quadlink.control.differentiator import td_law, wrap_angle, wrap_pi
+from quadlink.control.follower import formation_error_row, thrust_vector_row
+from quadlink.control.inverter import Vec3, invert_row, limit_row
+from quadlink.control.ismc import ismc_law
 from quadlink.control.pd import pd_step
+from quadlink.control.rise import rise_law
 
 from ..plant.disturbances import Loads
 from ..plant.dynamics import PlantParams, mix, rk4_point_mass, rk4_quad
@@ -109,6 +105,7 @@ class State(NamedTuple):
     a_cmd: Array  # (nF, 3) follower acceleration command
     flags: Array  # (n,) limit flags
     err: Array  # (n, 3) tracking / formation error at the last outer tick
+    err_dot: Array  # (n, 3) its rate
 
 
 class Record(NamedTuple):
@@ -124,159 +121,151 @@ class Record(NamedTuple):
 
 
 @kernel
-def _leader_inputs(tick: int, c: Control, tb: Tables, x: Array) -> tuple[Array, Array, Array]:
-    nL = c.n_leaders
-    e1 = np.empty((nL, 3))
-    e1_dot = np.empty((nL, 3))
-    yaw = np.empty(nL)
-    for i in range(nL):
+def _leader_inputs(tick: int, c: Control, tb: Tables, s: State) -> None:
+    """Every leader's tracking error and its rate, into s.err and s.err_dot."""
+    for i in range(c.n_leaders):
         r = c.ref_of[i]
-        e1[i] = tb.ref_pos[tick, r] - x[i, 0:3]
-        e1_dot[i] = tb.ref_vel[tick, r] - x[i, 3:6]
-        yaw[i] = tb.ref_yaw[tick, r]
-    return e1, e1_dot, yaw
+        for j in range(3):
+            s.err[i, j] = tb.ref_pos[tick, r, j] - s.x[i, j]
+            s.err_dot[i, j] = tb.ref_vel[tick, r, j] - s.x[i, 3 + j]
 
 
 @kernel
-def _follower_errors(tick: int, c: Control, tb: Tables, x: Array) -> tuple[Array, Array, Array]:
+def _follower_errors(tick: int, c: Control, tb: Tables, s: State) -> None:
+    """Every follower's formation error and its rate, into s.err and s.err_dot."""
     nL = c.n_leaders
-    nF = x.shape[0] - nL
-    pl = np.empty((nF, 3))
-    vl = np.empty((nF, 3))
-    yl = np.empty(nF)
-    yrl = np.empty(nF)
-    off = np.empty((nF, 3))
-    off_rate = np.empty((nF, 3))
-    yaw_d = np.empty(nF)
-    for j in range(nF):
-        li = c.leader_of[j]
-        pl[j] = x[li, 0:3]
-        vl[j] = x[li, 3:6]
-        yl[j] = x[li, 8]
-        yrl[j] = x[li, 11]
-        off[j] = tb.offset[tick, c.offset_of[j]]
-        off_rate[j] = tb.offset_rate[tick, c.offset_of[j]]
-        yaw_d[j] = tb.ref_yaw[tick, c.ref_of[li]]
-    e, e_dot = formation_error(pl, vl, yl, yrl, off, off_rate, x[nL:, 0:3], x[nL:, 3:6])
-    return e, e_dot, yaw_d
+    x = s.x
+    for f in range(x.shape[0] - nL):
+        li = c.leader_of[f]
+        o = c.offset_of[f]
+        e, e_dot = formation_error_row(
+            (x[li, 0], x[li, 1], x[li, 2]),
+            (x[li, 3], x[li, 4], x[li, 5]),
+            x[li, 8],
+            x[li, 11],
+            (tb.offset[tick, o, 0], tb.offset[tick, o, 1], tb.offset[tick, o, 2]),
+            (tb.offset_rate[tick, o, 0], tb.offset_rate[tick, o, 1], tb.offset_rate[tick, o, 2]),
+            (x[nL + f, 0], x[nL + f, 1], x[nL + f, 2]),
+            (x[nL + f, 3], x[nL + f, 4], x[nL + f, 5]),
+        )
+        for j in range(3):
+            s.err[nL + f, j] = e[j]
+            s.err_dot[nL + f, j] = e_dot[j]
+
+
+@inline_kernel
+def _fly_row(i: int, yaw: float, tilt: Vec3, c: Control, s: State) -> Vec3:
+    """Row i's thrust vector s.v_cmd[i] limited and inverted into its held setpoints;
+    returns the limited vector. tilt is (tilt_max, its sine, its cosine)."""
+    v = (s.v_cmd[i, 0], s.v_cmd[i, 1], s.v_cmd[i, 2])
+    v_lim, s.flags[i] = limit_row(v, tilt[0], tilt[1], tilt[2], c.thrust_min[i], c.thrust_max[i])
+    s.eta_d[i, 0], s.eta_d[i, 1], s.u_cmd[i] = invert_row(v_lim, yaw)
+    s.eta_d[i, 2] = yaw
+    return v_lim
+
+
+@kernel
+def _leaders_outer(tick: int, dt: float, tilt: Vec3, c: Control, tb: Tables, s: State) -> None:
+    """The leaders' position law (RISE, or the PD baseline plus weight), limits, inverter."""
+    for i in range(c.n_leaders):
+        for j in range(3):
+            if c.controller == RISE:
+                s.pos_int[i, j], s.v_cmd[i, j] = rise_law(
+                    s.pos_int[i, j], s.pos_e20[i, j], s.err[i, j], s.err_dot[i, j], dt,
+                    c.lam[j], c.sigma[j], c.ks1[j], c.beta1[j], s.pos_res[i, j],
+                )  # fmt: skip
+            else:
+                s.v_cmd[i, j] = pd_step(s.err[i, j], s.err_dot[i, j], c.kp_pos[j], c.kd_pos[j])
+        if c.controller != RISE:
+            s.v_cmd[i, 2] += c.hover_thrust[i]
+        v_lim = _fly_row(i, tb.ref_yaw[tick, c.ref_of[i]], tilt, c, s)
+        if c.controller == RISE:
+            for j in range(3):
+                s.pos_res[i, j] = s.v_cmd[i, j] - v_lim[j]
+
+
+@kernel
+def _follower_accels(dt: float, c: Control, s: State) -> None:
+    """The followers' formation law (ISMC, or the PD baseline) into s.a_cmd."""
+    nL = c.n_leaders
+    for f in range(s.a_cmd.shape[0]):
+        for j in range(3):
+            e, e_dot = s.err[nL + f, j], s.err_dot[nL + f, j]
+            if c.controller == RISE:
+                s.p_hat[f, j], s.a_cmd[f, j] = ismc_law(
+                    s.p_hat[f, j], e, e_dot, dt * c.adapt[j], c.mu[j], c.k[j], c.c[j], c.eps[j],
+                    s.form_res[f, j],
+                )  # fmt: skip
+            else:
+                s.a_cmd[f, j] = pd_step(e, e_dot, c.kp_form[j], c.kd_form[j])
+
+
+@kernel
+def _followers_outer(tick: int, tilt: Vec3, c: Control, tb: Tables, s: State) -> None:
+    """Quadrotor followers: acceleration -> thrust vector by the hover calibration, limits
+    (the ISMC's residual kept in acceleration units), inverter."""
+    nL = c.n_leaders
+    for f in range(s.a_cmd.shape[0]):
+        i = nL + f
+        hover = c.hover_thrust[i]
+        v = thrust_vector_row((s.a_cmd[f, 0], s.a_cmd[f, 1], s.a_cmd[f, 2]), hover)
+        s.v_cmd[i, 0], s.v_cmd[i, 1], s.v_cmd[i, 2] = v
+        v_lim = _fly_row(i, tb.ref_yaw[tick, c.ref_of[c.leader_of[f]]], tilt, c, s)
+        if c.controller == RISE:
+            for j in range(3):
+                s.form_res[f, j] = (v[j] - v_lim[j]) * GRAVITY / hover
 
 
 @kernel
 def outer_tick(tick: int, dt: float, c: Control, tb: Tables, s: State) -> None:
-    """Leader and follower outer loops at one tick; writes the held setpoints in s."""
+    """Leader and follower outer loops at one tick; writes the held setpoints in s.
+
+    Row by row and element by element, with the same laws the flight loop's array kernels
+    apply: an array expression here would allocate its result at every tick.
+    """
     nL = c.n_leaders
-    nq = c.n_quads
-    x = s.x
-    e1, e1_dot, yaw = _leader_inputs(tick, c, tb, x)
+    tilt = (c.tilt_max, np.sin(c.tilt_max), np.cos(c.tilt_max))
+    _leader_inputs(tick, c, tb, s)
     if tick == 0:
-        s.pos_e20[:, :] = e1_dot + c.lam * e1
-    if c.controller == RISE:
-        eta_d, u, v, fl = leader_rise_outer(
-            s.pos_int,
-            s.pos_e20,
-            s.pos_res,
-            e1,
-            e1_dot,
-            yaw,
-            dt,
-            c.lam,
-            c.sigma,
-            c.ks1,
-            c.beta1,
-            c.tilt_max,
-            c.thrust_min[:nL],
-            c.thrust_max[:nL],
-        )
-    else:
-        eta_d, u, v, fl = leader_pd_outer(
-            e1,
-            e1_dot,
-            yaw,
-            c.hover_thrust[:nL],
-            c.kp_pos,
-            c.kd_pos,
-            c.tilt_max,
-            c.thrust_min[:nL],
-            c.thrust_max[:nL],
-        )
-    s.eta_d[:nL] = eta_d
-    s.u_cmd[:nL] = u
-    s.v_cmd[:nL] = v
-    s.flags[:nL] = fl
-    s.err[:nL] = e1
-    if x.shape[0] == nL:
+        for i in range(nL):
+            for j in range(3):
+                s.pos_e20[i, j] = s.err_dot[i, j] + c.lam[j] * s.err[i, j]
+    _leaders_outer(tick, dt, tilt, c, tb, s)
+    if s.x.shape[0] == nL:
         return
-    e, e_dot, yaw_f = _follower_errors(tick, c, tb, x)
-    s.err[nL:] = e
-    hover = c.hover_thrust[nL:]
-    if nq == nL:  # point-mass followers: the law's acceleration is the input
-        if c.controller == RISE:
-            s.a_cmd[:, :] = ismc_step(s.p_hat, e, e_dot, dt * c.adapt, c.mu, c.k, c.c, c.eps, s.form_res)
-        else:
-            s.a_cmd[:, :] = pd_step(e, e_dot, c.kp_form, c.kd_form)
+    _follower_errors(tick, c, tb, s)
+    _follower_accels(dt, c, s)
+    if c.n_quads == nL:  # point-mass followers: the law's acceleration is the input
         s.v_cmd[nL:] = s.a_cmd
         return
-    if c.controller == RISE:
-        eta_f, u_f, a, v_f, fl_f = follower_ismc_outer(
-            s.p_hat,
-            s.form_res,
-            e,
-            e_dot,
-            yaw_f,
-            hover,
-            dt * c.adapt,
-            c.mu,
-            c.k,
-            c.c,
-            c.eps,
-            c.tilt_max,
-            c.thrust_min[nL:],
-            c.thrust_max[nL:],
-        )
-    else:
-        a = pd_step(e, e_dot, c.kp_form, c.kd_form)
-        v_f = accel_to_thrust_vector(a, hover)
-        v_lim, fl_f = limit_thrust_vector(v_f, c.tilt_max, c.thrust_min[nL:], c.thrust_max[nL:])
-        eta_f, u_f = invert(v_lim, yaw_f)
-    s.a_cmd[:, :] = a
-    s.eta_d[nL:] = eta_f
-    s.u_cmd[nL:] = u_f
-    s.v_cmd[nL:] = v_f
-    s.flags[nL:] = fl_f
+    _followers_outer(tick, tilt, c, tb, s)
 
 
 @kernel
 def inner_tick(first: bool, dt: float, c: Control, s: State) -> None:
-    """Differentiator + attitude law for every quadrotor row; writes the held torque."""
-    nq = c.n_quads
-    eta = s.x[:nq, 6:9]
-    eta_dot = s.x[:nq, 9:12]
-    if first:
-        s.td_x1[:nq] = s.eta_d[:nq]
-        s.td_x2[:nq] = 0.0
-        s.att_e20[:nq] = -eta_dot + c.gamma * wrap_pi(s.eta_d[:nq] - eta)
-    if c.controller == RISE:
-        tau = attitude_rise(
-            s.att_int[:nq],
-            s.att_e20[:nq],
-            s.td_x1[:nq],
-            s.td_x2[:nq],
-            s.eta_d[:nq],
-            eta,
-            eta_dot,
-            dt,
-            c.td_r,
-            c.gamma,
-            c.delta,
-            c.ks2,
-            c.beta2,
-            s.att_res[:nq],
-        )
-    else:
-        tau = attitude_pd(
-            s.td_x1[:nq], s.td_x2[:nq], s.eta_d[:nq], eta, eta_dot, dt, c.td_r, c.kp_att, c.kd_att
-        )
-    s.tau_cmd[:nq] = tau
+    """Differentiator + attitude law for every quadrotor row; writes the held torque.
+
+    Element by element, as ``outer_tick``; the composition is ``attitude_errors``'."""
+    x = s.x
+    for i in range(c.n_quads):
+        for j in range(3):
+            eta_d, eta, eta_dot = s.eta_d[i, j], x[i, 6 + j], x[i, 9 + j]
+            if first:
+                s.td_x1[i, j] = eta_d
+                s.td_x2[i, j] = 0.0
+                s.att_e20[i, j] = -eta_dot + c.gamma[j] * wrap_angle(eta_d - eta)
+            x1, x2, _ = td_law(s.td_x1[i, j], s.td_x2[i, j], wrap_angle(s.td_x1[i, j] - eta_d), c.td_r, dt)
+            s.td_x1[i, j] = x1
+            s.td_x2[i, j] = x2
+            e1 = wrap_angle(eta_d - eta)
+            e1_dot = x2 - eta_dot
+            if c.controller == RISE:
+                s.att_int[i, j], s.tau_cmd[i, j] = rise_law(
+                    s.att_int[i, j], s.att_e20[i, j], e1, e1_dot, dt,
+                    c.gamma[j], c.delta[j], c.ks2[j], c.beta2[j], s.att_res[i, j],
+                )  # fmt: skip
+            else:
+                s.tau_cmd[i, j] = pd_step(e1, e1_dot, c.kp_att[j], c.kd_att[j])
 
 
 @kernel

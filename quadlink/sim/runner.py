@@ -246,6 +246,7 @@ def _state(f: _Fleet) -> engine.State:
         a_cmd=z((nF, 3)),
         flags=z(n),
         err=z((n, 3)),
+        err_dot=z((n, 3)),
     )
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from quadlink.control.jit import inline_kernel, kernel
+from quadlink.control.jit import Elem, inline_kernel, kernel
 from quadlink.control.timestep import Clock
 
 from .constants import GRAVITY
@@ -106,6 +106,13 @@ def accel_to_thrust_vector(accel: Array, hover_thrust_n: Array) -> Array:
     return v
 
 
+@inline_kernel
+def accel_cut(v: Elem, v_limited: Elem, hover_thrust_n: Elem) -> Elem:
+    """What the limits cut off a thrust vector's component, in the acceleration units of the
+    ISMC's anti-windup (through the hover calibration, as the vector was made)."""
+    return (v - v_limited) * GRAVITY / hover_thrust_n
+
+
 @kernel
 def follower_ismc_outer(
     p_hat: Array,
@@ -132,7 +139,7 @@ def follower_ismc_outer(
     v = accel_to_thrust_vector(a, hover_thrust_n)
     v_lim, flags = limit_thrust_vector(v, tilt_max, u_min, u_max)
     for j in range(3):
-        residual[:, j] = (v[:, j] - v_lim[:, j]) * GRAVITY / hover_thrust_n
+        residual[:, j] = accel_cut(v[:, j], v_lim[:, j], hover_thrust_n)
     eta_d, u = invert(v_lim, yaw_d)
     return eta_d, u, a, v, flags
 

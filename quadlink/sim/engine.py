@@ -15,9 +15,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from quadlink.control import inline_kernel, kernel
-from quadlink.control.constants import GRAVITY
 from quadlink.control.differentiator import td_law, wrap_angle, wrap_pi
-from quadlink.control.follower import formation_error_row, thrust_vector_row
+from quadlink.control.follower import accel_cut, formation_error_row, thrust_vector_row
 from quadlink.control.inverter import Vec3, invert_row, limit_row
 from quadlink.control.ismc import ismc_law
 from quadlink.control.pd import pd_step
@@ -213,7 +212,7 @@ def _followers_outer(tick: int, tilt: Vec3, c: Control, tb: Tables, s: State) ->
         v_lim = _fly_row(i, tb.ref_yaw[tick, c.ref_of[c.leader_of[f]]], tilt, c, s)
         if c.controller == RISE:
             for j in range(3):
-                s.form_res[f, j] = (v[j] - v_lim[j]) * GRAVITY / hover
+                s.form_res[f, j] = accel_cut(v[j], v_lim[j], hover)
 
 
 @kernel

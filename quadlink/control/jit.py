@@ -1,9 +1,11 @@
 """Compile the control kernels with numba when it is there.
 
-The laws are written once, as plain numpy functions on arrays whose first axis is the
-vehicle. Compiled, the same functions run inside the offline simulator's fused loop and keep
-the flight loop's per-tick cost low; without numba (or with ``QUADLINK_NO_JIT=1``, handy for
-debugging and coverage) they run as ordinary numpy code with identical results.
+The laws are written once, as plain numpy functions of a value or an array alike (``Elem``)
+or of one vehicle's row; the kernels the flight loop calls apply them to arrays whose first
+axis is the vehicle. Compiled, the same functions run inside the offline simulator's fused
+loop, one element at a time, and keep the flight loop's per-tick cost low; without numba (or
+with ``QUADLINK_NO_JIT=1``, handy for debugging and coverage) they run as ordinary numpy code
+with the same results.
 """
 
 from __future__ import annotations
@@ -79,8 +81,9 @@ _njit: Any
 try:
     if os.environ.get("QUADLINK_NO_JIT"):
         raise ImportError
-    # Full LLVM optimization (level 3) doubles compile time here and buys no speed: these
-    # kernels are bound by array allocation, not arithmetic.
+    # Full LLVM optimization (level 3) costs half as much compile time again and buys no
+    # speed: the simulator's loop allocates nothing a step and is bound by libm's sin, cos,
+    # tanh and atan2 calls, which no optimization level makes cheaper (measured 2026-12-24).
     os.environ.setdefault("NUMBA_OPT", "1")
     import numba
     from numba import njit as _njit

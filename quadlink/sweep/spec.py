@@ -153,7 +153,7 @@ def read_sweep_file(path: str) -> dict[str, Any] | None:
         ranges.append(parse_range(f"{key}={':'.join(str(x) for x in value)}", f"{path}: sweep.vary.{key}"))
     vary.finish()
     tol = node.child("tolerance")
-    out = {
+    out: dict[str, Any] = {
         "config": str(Path(path).parent / config),
         "ranges": tuple(ranges),
         "samples": int(node.number("samples", 100, positive=True)),

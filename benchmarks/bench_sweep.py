@@ -62,9 +62,9 @@ def _run(samples: int, duration: float, extra: list[str]) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--samples", type=int, default=32)
+    ap.add_argument("--samples", type=int, default=64)
     ap.add_argument("--duration", type=float, default=100.0)
-    ap.add_argument("--repeat", type=int, default=1, help="runs per case; the best is reported")
+    ap.add_argument("--repeat", type=int, default=3, help="runs per case, alternating; the best is reported")
     args = ap.parse_args()
     _run(2, 0.5, ["--workers", "1"])  # compile (or load) the kernels once
     cases: list[tuple[str, list[str]]] = [
@@ -75,15 +75,19 @@ def main() -> None:
     try:
         from dask.distributed import LocalCluster
 
-        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None)
+        cluster = LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0"
+        )
         cases.append(("Dask cluster, 2 worker processes", ["--cluster", cluster.scheduler_address]))
     except ImportError:
         print("(no Dask: pip install 'quadlink[cluster]' for the cluster case)")
     rows = [["case", "samples x s", "wall [s]", "scenario-s / s", "vs 1 worker"]]
     try:
-        walls = {}
-        for name, extra in cases:
-            walls[name] = min(_run(args.samples, args.duration, extra) for _ in range(args.repeat))
+        walls: dict[str, float] = {}
+        for _ in range(args.repeat):  # the cases alternate: this machine's speed drifts
+            for name, extra in cases:
+                wall = _run(args.samples, args.duration, extra)
+                walls[name] = min(walls.get(name, wall), wall)
     finally:
         if cluster is not None:
             cluster.close()

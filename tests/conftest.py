@@ -15,6 +15,9 @@ FIRST = (
     "test_characterize.py",
     "test_onboard_logs.py",
     "test_fuzz.py",
+    "test_sweep.py",  # quadlink sweep: its processes, a kill and a flight
+    "test_sim_link.py",
+    "test_sweep_cluster.py",
     "test_companion.py",
 )
 

@@ -30,7 +30,7 @@ def _sweep(*extra: str) -> subprocess.CompletedProcess[str]:
 
 def test_a_two_worker_dask_cluster_gives_the_local_rows(tmp_path: Path) -> None:
     cluster = distributed.LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, scheduler_port=0
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address="127.0.0.1:0", scheduler_port=0
     )
     try:
         done = _sweep("--cluster", cluster.scheduler_address, "--out", str(tmp_path / "cluster"))

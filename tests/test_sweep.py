@@ -223,3 +223,25 @@ def test_check_fly_agrees_with_quadlink_fly_over_sitl_mock(tmp_path: Path) -> No
     assert r["agree"] and r["fly_exit"] == 0, r
     assert all(abs(x - 1.0) <= 0.2 for x in r["ratio"].values()), r["ratio"]
     assert 0.05 < r["fly"]["follower_peak_m"] < 0.5  # the pulse at 10 s was flown and measured
+
+
+def test_a_misspelt_config_key_is_refused_before_anything_flies(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from quadlink import cli
+
+    out = tmp_path / "nothing"
+    argv = [
+        "sweep",
+        "--config",
+        str(PAPER),
+        "--vary",
+        "gains.position.nope=1:2",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "gains.position.nope: unknown key" in err and err.count("\n") == 1
+    assert not out.exists()

@@ -84,7 +84,7 @@ def check_key(key: str, source: str) -> None:
             f"{source}: {key} ({NOT_MODELLED[key]}): the in-process engine does not model it yet; "
             "fly such a study with quadlink fly over sitl_mock"
         )
-    known = ", ".join(FLEET_KEYS)
+    known = ", ".join([*FLEET_KEYS, *LINK_KEYS])
     raise QuadlinkError(
         f"{source}: unknown key {key!r}: expected one of {known}, or a config path such as gains.position.ks"
     )

@@ -20,7 +20,7 @@ from quadlink.config.yamlfile import read_yaml
 from quadlink.errors import QuadlinkError, one_line
 from quadlink.report.progress import ProgressLine
 
-from .keys import config_part
+from .keys import config_part, scenario_for
 from .rows import RowsFile, columns, read_rows
 from .spec import SweepSpec
 from .task import Batch, base_scenario
@@ -120,6 +120,8 @@ def run_sweep(
     data = read_yaml(spec.config, "config")
     base = base_scenario(spec.config, data, spec.followers, spec.duration_s)  # the file's errors, first
     points = spec.points()
+    # a misspelt config key is the command line's mistake (one line, exit 2), not every sample's
+    scenario_for(data, base, config_part(points[0]), {"followers": spec.followers})
     done = _prepare(spec, out, resume, data)
     pending = [i for i in range(len(points)) if i not in done]
     result = Outcome(done=len(done))

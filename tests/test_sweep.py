@@ -245,3 +245,64 @@ def test_a_misspelt_config_key_is_refused_before_anything_flies(
     err = capsys.readouterr().err
     assert "gains.position.nope: unknown key" in err and err.count("\n") == 1
     assert not out.exists()
+
+
+def _start(out: Path, workers: str, samples: str) -> subprocess.Popen[str]:
+    argv = [sys.executable, "-m", "quadlink", "sweep", "--config", str(PAPER), "--vary", "payload=0.8:1.2"]
+    argv += ["--samples", samples, "--duration", "30", "--workers", workers, "--out", str(out)]
+    argv += ["--quiet", "--no-figures"]
+    return subprocess.Popen(
+        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+
+
+def _wait_for_rows(proc: subprocess.Popen[str], rows: Path, n: int) -> None:
+    deadline = time.monotonic() + 300  # a guard only: the wait is for the rows
+    while time.monotonic() < deadline and proc.poll() is None:
+        if rows.exists() and len(rows.read_text().splitlines()) >= n + 1:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"no {n} rows while the sweep ran (exit {proc.poll()})")
+
+
+def _children(pid: int) -> list[int]:
+    path = Path(f"/proc/{pid}/task/{pid}/children")
+    return [int(x) for x in path.read_text().split()] if path.exists() else []
+
+
+def test_ctrl_c_keeps_the_rows_and_a_lost_worker_is_reported_then_resumed(tmp_path: Path) -> None:
+    out = tmp_path / "interrupted"
+    proc = _start(out, "2", samples="24")
+    try:
+        _wait_for_rows(proc, out / "rows.csv", 1)
+        os.kill(proc.pid, signal.SIGINT)  # the parent only, as a terminal's Ctrl-C reaches it first
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130 and "INTERRUPTED" in err, err
+    kept = len(_rows(out))
+    assert 1 <= kept < 24
+    # resumed, and a worker killed in the middle of a batch: its samples are reported, not lost
+    resume = [sys.executable, "-m", "quadlink", "sweep", "--config", str(PAPER), "--vary", "payload=0.8:1.2"]
+    resume += ["--samples", "24", "--duration", "30", "--workers", "2", "--out", str(out), "--quiet"]
+    resume += ["--no-figures", "--resume"]
+    proc = subprocess.Popen(
+        resume, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
+    try:
+        _wait_for_rows(proc, out / "rows.csv", kept + 1)
+        workers = _children(proc.pid)
+        assert workers, "no worker processes"
+        os.kill(workers[0], signal.SIGKILL)
+        _, err = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 1 and "could not be flown" in err, err
+    with (out / "failures.csv").open(encoding="utf-8") as f:
+        failed = list(csv.DictReader(f))
+    assert failed and all("worker process died" in r["reason"] for r in failed), failed
+    done = subprocess.run(resume, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert sorted(_rows(out)) == list(range(24))

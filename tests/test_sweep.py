@@ -306,3 +306,48 @@ def test_ctrl_c_keeps_the_rows_and_a_lost_worker_is_reported_then_resumed(tmp_pa
     done = subprocess.run(resume, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr
     assert sorted(_rows(out)) == list(range(24))
+
+
+def test_the_stable_region_ends_at_a_bin_nothing_was_flown_in() -> None:
+    from quadlink.sweep.study import stable_region
+
+    x = np.array([0.05, 0.15, 0.25, 0.95])  # bins 3-8 empty
+    ok = np.array([True, True, True, False])
+    region = stable_region(x, ok, np.linspace(0.0, 1.0, 11))
+    assert region["lo"] == 0.0 and region["hi"] == pytest.approx(0.3)
+
+
+@pytest.mark.parametrize(
+    ("extra", "says"),
+    [
+        (["--seed", "-1"], "--seed: expected a whole number"),
+        (["--check-fly", "1", "--vary", "dead_time_s=0.05:0.1"], "nothing alike to compare"),
+    ],
+)
+def test_more_mistakes_are_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], extra: list[str], says: str
+) -> None:
+    from quadlink import cli
+
+    argv = [
+        "sweep",
+        "--config",
+        str(PAPER),
+        "--vary",
+        "payload=0.9:1.1",
+        "--out",
+        str(tmp_path / "x"),
+        *extra,
+    ]
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert says in err and err.count("\n") == 1
+
+
+def test_a_new_sweep_does_not_write_into_another_s_rows(tmp_path: Path) -> None:
+    out = tmp_path / "old"
+    out.mkdir()
+    (out / "rows.csv").write_text("sample,payload\n0,1.0\n")
+    done = _sweep(out)
+    assert done.returncode == 2 and "no sweep.json" in done.stderr
+    assert (out / "rows.csv").read_text() == "sample,payload\n0,1.0\n"

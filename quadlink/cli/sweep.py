@@ -120,6 +120,8 @@ def run_sweep_command(args: argparse.Namespace) -> int:
 
     spec = _spec(args)
     out = Path(args.out)
+    if args.check_fly:
+        _check_fly_possible(spec, args.check_fly)
     if args.cluster:
         from quadlink.sweep.cluster import dask_backend
 
@@ -155,6 +157,22 @@ def run_sweep_command(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _check_fly_possible(spec: Any, n: int) -> None:
+    """--check-fly compares like with like, or refuses before the sweep flies."""
+    from quadlink.sweep.keys import RESPONSE_KEYS
+
+    if n < 0:
+        raise QuadlinkError(f"--check-fly: expected a number of samples >= 0, got {n}")
+    given = [r.key for r in spec.ranges if r.key in RESPONSE_KEYS]
+    if given:
+        raise QuadlinkError(
+            f"--check-fly: {given[0]} models an autopilot's loop that quadlink fly over sitl_mock does not "
+            "fly (its own PX4 or ArduPilot loops do): there is nothing alike to compare"
+        )
+    if spec.followers == "point-mass":
+        raise QuadlinkError("--check-fly: quadlink fly flies quadrotor followers, not point masses")
+
+
 def _check_fly(spec: Any, out: Path, n: int, quiet: bool) -> bool:
     """--check-fly: n flown samples against the engine's; prints the table, True if they agree."""
     import json
@@ -174,9 +192,13 @@ def _check_fly(spec: Any, out: Path, n: int, quiet: bool) -> bool:
     docs: dict[int, Any] = {}
     with (out / "metrics.jsonl").open(encoding="utf-8") as f:
         for line in f:
-            doc = json.loads(line)
-            if doc["sample"] in chosen:
+            try:
+                doc = json.loads(line)
+            except ValueError:
+                continue  # a line a kill cut short (a resume drops it)
+            if doc.get("sample") in chosen:
                 docs[doc["sample"]] = doc
+    chosen = [i for i in chosen if i in docs]
     data = read_yaml(spec.config, "config")
     base = base_scenario(spec.config, data, spec.followers, spec.duration_s)
     results = check_fly(out, data, base, {i: dict(flown)[i] for i in chosen}, docs, spec.duration_s, quiet)

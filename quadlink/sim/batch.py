@@ -26,7 +26,7 @@ from quadlink.control.gain_rule import DEFAULT_RESPONSES
 from ..plant.disturbances import Loads
 from ..plant.dynamics import PlantParams
 from . import engine
-from .link import LinkParams, LinkState, link_arrays, loop_delay, no_link
+from .link import MAX_PREDICTION_S, LinkParams, LinkState, link_arrays, loop_delay, no_link
 from .response import ResponseParams, ResponseState, no_response, response_arrays
 from .runner import SimResult, Variation, _control, _Fleet, _record, _state, _tables, steps_per
 
@@ -86,9 +86,13 @@ def _link(
         [variations[c].link_seed * 64 + w for c, w in zip(fleet.copy_of, within, strict=True)], dtype=np.int64
     )
     p = LinkParams(True, model.up_s, model.down_s, model.jitter_s, model.loss, horizon, seed, tick, answer)
-    longest = loop_delay(0.0, model.up_s + model.jitter_s, model.down_s + model.jitter_s, tick, answer)
+    # the longest loop at any tick: in lockstep the boundaries and the tick grid add at most
+    # one answer period and two ticks to the legs (the loop at t = 0 can be shorter)
+    longest = model.up_s + model.down_s + 2.0 * model.jitter_s + 2.0 * tick + answer
     max_steps = int(np.ceil(longest / h)) + 1
-    ahead = int(np.ceil((min(horizon, 0.25) + 0.125) / period)) + 1
+    # the setpoints sent that a prediction or the bias observer may still need: over the
+    # horizon and the longest span a run of lost samples makes (MAX_PREDICTION_S)
+    ahead = int(np.ceil((horizon + MAX_PREDICTION_S + 0.125) / period)) + 2
     return link_arrays(p, fleet.n, max_steps, ahead)
 
 

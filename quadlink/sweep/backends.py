@@ -10,8 +10,9 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
+from collections import deque
 from collections.abc import Iterator
-from concurrent.futures import Future, ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
@@ -48,27 +49,47 @@ def local(workers: int) -> Any:
                 continue
             yield b, got, None
 
-    def pooled(batches: list[Batch]) -> Finished:
+    def new_pool() -> ProcessPoolExecutor:
         method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
-        pool = ProcessPoolExecutor(
+        return ProcessPoolExecutor(
             workers, mp_context=multiprocessing.get_context(method), initializer=_worker_init
         )
-        futures: dict[Future[Any], Batch] = {pool.submit(run_batch, b): b for b in batches}
+
+    def stop(pool: ProcessPoolExecutor) -> None:
+        for p in list(getattr(pool, "_processes", {}).values()):
+            p.terminate()  # a Ctrl-C, an error or a broken pool: do not wait for the batches in flight
+        pool.shutdown(wait=True, cancel_futures=True)
+
+    def pooled(batches: list[Batch]) -> Finished:
+        # At most one batch a worker in flight: when a worker dies, the pool breaks and every
+        # future it holds fails, so only the batches that were flying are blamed; the rest go
+        # to a new pool.
+        todo = deque(batches)
+        flying: dict[Future[Any], Batch] = {}
+        pool = new_pool()
         try:
-            for f in as_completed(futures):
-                try:
-                    yield futures[f], f.result(), None
-                except BrokenProcessPool:
-                    yield (
-                        futures[f],
-                        None,
-                        WorkerLostError("a worker process died (killed, or out of memory)"),
-                    )
-                except Exception as exc:
-                    yield futures[f], None, exc
+            while todo or flying:
+                while todo and len(flying) < workers:
+                    b = todo.popleft()
+                    flying[pool.submit(run_batch, b)] = b
+                finished, _ = wait(flying, return_when=FIRST_COMPLETED)
+                broken = False
+                for f in finished:
+                    b = flying.pop(f)
+                    try:
+                        yield b, f.result(), None
+                    except BrokenProcessPool:
+                        broken = True
+                        yield b, None, WorkerLostError("a worker process died (killed, or out of memory)")
+                    except Exception as exc:
+                        yield b, None, exc
+                if broken:
+                    for b in flying.values():
+                        yield b, None, WorkerLostError("a worker process died (killed, or out of memory)")
+                    flying.clear()
+                    stop(pool)
+                    pool = new_pool()
         finally:
-            for p in list(getattr(pool, "_processes", {}).values()):
-                p.terminate()  # a Ctrl-C or an error: do not wait for the batches in flight
-            pool.shutdown(wait=True, cancel_futures=True)
+            stop(pool)
 
     return serial if workers <= 1 else pooled

@@ -58,6 +58,7 @@ FLEET_KEYS: dict[str, FleetKey] = {
     "thrust_dead_time_s": FleetKey("s", 0.0, 1.0, "thrust response: dead time"),
     "thrust_time_constant_s": FleetKey("s", 0.0, 2.0, "thrust response: time constant"),
 }
+RESPONSE_KEYS = ("dead_time_s", "time_constant_s", "thrust_dead_time_s", "thrust_time_constant_s")
 DEFAULT_WIND_FROM_DEG = 270.0  # a west wind: it blows towards +x (east)
 
 # The link as fly meets it (``quadlink.sim.link``; sitl_mock's faults delay=, jitter=, loss=):

@@ -137,10 +137,13 @@ def read_rows(path: Path) -> tuple[list[str], list[dict[str, str]]]:
     """(header, rows) of a rows file; a last line cut short (no newline) is cut off the file."""
     if not path.exists():
         return [], []
-    text = path.read_text(encoding="utf-8")
-    if text and not text.endswith("\n"):
-        text = text[: text.rfind("\n") + 1]
-        path.write_text(text, encoding="utf-8")
+    raw = path.read_bytes()
+    if raw and not raw.endswith(b"\n"):
+        keep = raw.rfind(b"\n") + 1
+        with path.open("r+b") as f:  # cut in place: a rewrite killed half way would lose every row
+            f.truncate(keep)
+        raw = raw[:keep]
+    text = raw.decode("utf-8", errors="replace")
     reader = csv.reader(io.StringIO(text))
     lines = list(reader)
     if not lines:

@@ -25,6 +25,7 @@ from .keys import FLEET_KEYS, LINK_KEYS, check_key
 SAMPLINGS = ("lhs", "uniform")
 GRID_POINTS = 5
 MAX_SAMPLES = 1_000_000
+MAX_SEED = 1_000_000_000
 
 
 @dataclass(frozen=True)
@@ -122,6 +123,8 @@ def check_spec(spec: SweepSpec) -> SweepSpec:
     )
     if not 1 <= n <= MAX_SAMPLES:
         raise QuadlinkError(f"quadlink sweep: {n} samples: expected 1..{MAX_SAMPLES}")
+    if not 0 <= spec.seed <= MAX_SEED:
+        raise QuadlinkError(f"--seed: expected a whole number in 0..{MAX_SEED}, got {spec.seed}")
     for name, v in (("steady", spec.tolerance.steady_m), ("peak", spec.tolerance.peak_m)):
         if not (math.isfinite(v) and v > 0):
             raise QuadlinkError(f"--tolerance {name}: expected a positive number of metres, got {v:g}")

@@ -3,7 +3,8 @@
 - the share of samples within tolerance, and how many ended in each outcome;
 - the worst cases (diverged first, then the largest disturbance peak) with their inputs;
 - along each key, the stable region: samples are put in ``BINS`` equal bins of the key and the
-  region is the run of bins around the best one where at least half the samples are ``ok``;
+  region is the run of bins around the best one where at least half the samples are ``ok`` (an
+  empty bin ends it);
 - figures: the share ``ok`` and the peak error against each key, and a heat map of the share
   ``ok`` over each pair of keys.
 """
@@ -72,9 +73,10 @@ def stable_region(x: np.ndarray, ok: np.ndarray, edges: np.ndarray) -> dict[str,
         return {"lo": None, "hi": None, "share_by_bin": _plain(share), "edges": _plain(edges)}
     best = int(np.nanargmax(share))
     lo = hi = best
-    while lo > 0 and (np.isnan(share[lo - 1]) or share[lo - 1] >= STABLE_SHARE):
+    # an empty bin ends the region: nothing was flown there to say it holds
+    while lo > 0 and share[lo - 1] >= STABLE_SHARE:
         lo -= 1
-    while hi < share.size - 1 and (np.isnan(share[hi + 1]) or share[hi + 1] >= STABLE_SHARE):
+    while hi < share.size - 1 and share[hi + 1] >= STABLE_SHARE:
         hi += 1
     return {
         "lo": float(edges[lo]),

@@ -200,7 +200,7 @@ def test_a_killed_sweep_resumes_without_flying_a_sample_twice(tmp_path: Path) ->
 @pytest.mark.slow
 def test_check_fly_agrees_with_quadlink_fly_over_sitl_mock(tmp_path: Path) -> None:
     """Issue 14: the engine's sample against quadlink fly over the embedded sitl_mock fleet in
-    lockstep, same payload, wind and link delay (README: agreement within 1 % on this machine;
+    lockstep, same payload, wind and link delay (README: agreement within 0.6 % on this machine;
     the check itself allows 20 %)."""
     out = tmp_path / "check"
     argv = [sys.executable, "-m", "quadlink", "sweep", "--config", str(ROOT / "configs" / "formation.yaml")]
@@ -221,7 +221,8 @@ def test_check_fly_agrees_with_quadlink_fly_over_sitl_mock(tmp_path: Path) -> No
     assert done.returncode == 0, done.stdout + done.stderr
     [r] = json.loads((out / "check_fly.json").read_text())
     assert r["agree"] and r["fly_exit"] == 0, r
-    assert all(abs(x - 1.0) <= 0.2 for x in r["ratio"].values()), r["ratio"]
+    # README: within 0.6 % at three points; twice that, rounded up, here (the check allows 20 %)
+    assert all(abs(x - 1.0) <= 0.012 for x in r["ratio"].values()), r["ratio"]
     assert 0.05 < r["fly"]["follower_peak_m"] < 0.5  # the pulse at 10 s was flown and measured
 
 

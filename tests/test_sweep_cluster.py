@@ -8,9 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
-distributed = pytest.importorskip("dask.distributed", reason="quadlink[cluster] (in the test extra)")
+import dask.distributed as distributed  # in the test extra: a missing Dask fails, never skips
 
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = ROOT / "configs" / "paper.yaml"

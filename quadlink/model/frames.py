@@ -134,6 +134,14 @@ def body_rates_frd_to_euler_rates_enu_flu(
     return np.array([p + sr * tp * q + cr * tp * r, cr * q - sr * r, (sr * q + cr * r) / cp])
 
 
+def wind_enu_from_bearing(speed_m_s: float, from_deg: float) -> tuple[float, float, float]:
+    """A wind as meteorology gives it (the compass bearing it blows FROM, degrees clockwise
+    from north) as the air's velocity in world ENU [m/s]: from the north (0) it blows towards
+    -y, from the west (270) towards +x."""
+    b = math.radians(from_deg)
+    return (-speed_m_s * math.sin(b) + 0.0, -speed_m_s * math.cos(b) + 0.0, 0.0)  # + 0.0: no -0.0
+
+
 def geodetic_to_ecef(lat_deg: float, lon_deg: float, alt_m: float) -> Array:
     """Earth-centred, earth-fixed position [m] of a WGS-84 point (height above the ellipsoid)."""
     lat, lon = math.radians(lat_deg), math.radians(lon_deg)

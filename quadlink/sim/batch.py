@@ -28,7 +28,7 @@ from ..plant.dynamics import PlantParams
 from . import engine
 from .link import MAX_PREDICTION_S, LinkParams, LinkState, link_arrays, loop_delay, no_link
 from .response import ResponseParams, ResponseState, no_response, response_arrays
-from .runner import SimResult, Variation, _control, _Fleet, _record, _state, _tables, steps_per
+from .runner import SimResult, Variation, _control, _Fleet, _record, _state, _tables, step_grid
 
 Array = NDArray[np.float64]
 DELAY_QUANTUM_S = 0.01  # fly.gains.DELAY_QUANTUM_S: TIMESYNC's delay rounded up to this
@@ -257,13 +257,7 @@ def simulate_batch(
     in order, each as if the copy had flown alone (a diverged copy's record ends where it
     diverged, with ``diverged`` and its reason set). ``wall_s`` is the batch's wall time."""
     fleet = _Fleet(s, list(variations))
-    h = 1.0 / s.rates.plant_hz
-    outer_every = steps_per(s.rates.outer_hz, s.rates.plant_hz)
-    inner_every = steps_per(s.rates.attitude_hz, s.rates.plant_hz)
-    rec_hz = min(record_hz or s.record_hz, s.rates.outer_hz)
-    rec_every = outer_every * max(1, round(s.rates.outer_hz / rec_hz))
-    n_steps = round(s.duration_s / h)
-    n_rec = n_steps // rec_every + 1
+    h, outer_every, inner_every, rec_every, n_steps, n_rec = step_grid(s, record_hz)
     lp, ls = _link(s, fleet, variations, link)
     rp, rs = _response(s, fleet, variations)
     tables_now = _tables(s, n_steps // outer_every + 2, h * outer_every)

@@ -336,6 +336,18 @@ def steps_per(rate_hz: float, plant_hz: float) -> int:
     return max(1, round(plant_hz / rate_hz))
 
 
+def step_grid(s: Scenario, record_hz: float | None) -> tuple[float, int, int, int, int, int]:
+    """(plant step h [s], plant steps per outer tick, per attitude tick, per record, plant
+    steps in the run, records) of a run; records at most at the outer rate."""
+    h = 1.0 / s.rates.plant_hz
+    outer_every = steps_per(s.rates.outer_hz, s.rates.plant_hz)
+    inner_every = steps_per(s.rates.attitude_hz, s.rates.plant_hz)
+    rec_hz = min(record_hz or s.record_hz, s.rates.outer_hz)
+    rec_every = outer_every * max(1, round(s.rates.outer_hz / rec_hz))
+    n_steps = round(s.duration_s / h)
+    return h, outer_every, inner_every, rec_every, n_steps, n_steps // rec_every + 1
+
+
 def simulate(
     s: Scenario,
     *,
@@ -347,13 +359,7 @@ def simulate(
     """Run the scenario (or ``len(variations)`` varied copies of it side by side)."""
     variations = list(variations) if variations else [Variation()]
     fleet = _Fleet(s, variations)
-    h = 1.0 / s.rates.plant_hz
-    outer_every = steps_per(s.rates.outer_hz, s.rates.plant_hz)
-    inner_every = steps_per(s.rates.attitude_hz, s.rates.plant_hz)
-    rec_hz = min(record_hz or s.record_hz, s.rates.outer_hz)
-    rec_every = outer_every * max(1, round(s.rates.outer_hz / rec_hz))
-    n_steps = round(s.duration_s / h)
-    n_rec = n_steps // rec_every + 1
+    h, outer_every, inner_every, rec_every, n_steps, n_rec = step_grid(s, record_hz)
     tables = _tables(s, n_steps // outer_every + 2, h * outer_every)
     ctl = _control(s, fleet)
     state = _state(fleet)

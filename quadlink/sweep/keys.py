@@ -19,7 +19,6 @@ A key the engine does not model is refused by name rather than silently ignored.
 from __future__ import annotations
 
 import copy
-import math
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -28,6 +27,7 @@ from typing import Any
 from quadlink.config.scenario import Scenario, scenario_from_dict
 from quadlink.control.gains import GainSet
 from quadlink.errors import QuadlinkError
+from quadlink.model.frames import wind_enu_from_bearing
 from quadlink.sim.batch import LinkModel
 from quadlink.sim.runner import Variation
 
@@ -110,14 +110,13 @@ def link_of(part: tuple[tuple[str, float], ...], s: Scenario) -> LinkModel | Non
 
 def variation_of(values: Mapping[str, float], link_seed: int = 0) -> Variation:
     """The fleet keys of one sample as a variation (other keys are ignored here)."""
-    speed = values.get("wind_speed_m_s", 0.0)
-    frm = math.radians(values.get("wind_from_deg", DEFAULT_WIND_FROM_DEG))
-    # from the north (0 deg) blows towards -y; from the west (270 deg) towards +x
-    wind = (-speed * math.sin(frm), -speed * math.cos(frm), 0.0)
+    wind = wind_enu_from_bearing(
+        values.get("wind_speed_m_s", 0.0), values.get("wind_from_deg", DEFAULT_WIND_FROM_DEG)
+    )
     payload = values.get("payload", 1.0)
     return Variation(
         mass_scale=payload * values.get("mass_scale", 1.0),
-        wind_enu_m_s=(float(wind[0]) + 0.0, float(wind[1]) + 0.0, 0.0),  # + 0.0: no -0.0 in rows
+        wind_enu_m_s=wind,
         disturbance_scale=values.get("disturbance_scale", 1.0),
         inertia_scale=payload * values.get("inertia_scale", 1.0),
         step_n=values.get("step_n"),

@@ -352,3 +352,36 @@ def test_a_new_sweep_does_not_write_into_another_s_rows(tmp_path: Path) -> None:
     done = _sweep(out)
     assert done.returncode == 2 and "no sweep.json" in done.stderr
     assert (out / "rows.csv").read_text() == "sample,payload\n0,1.0\n"
+
+
+def test_the_study_page_opens_in_a_real_browser(tmp_path: Path) -> None:
+    """index.html as a user opens it (Debian's chromium): the share, the outcome table, and
+    every figure decoded (an image the page names but cannot load has naturalWidth 0)."""
+    import shutil
+
+    from playwright.sync_api import sync_playwright
+
+    chromium = os.environ.get("QUADLINK_CHROMIUM") or shutil.which("chromium")
+    if not chromium:
+        pytest.fail("needs Debian's chromium: apt-get install chromium (.ci/run does)")
+    out = tmp_path / "page"
+    done = _sweep(out, "--workers", "1")
+    assert done.returncode == 0, done.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=chromium, args=["--no-sandbox"])
+        try:
+            page = browser.new_page()
+            page.goto((out / "index.html").as_uri())
+            share = page.inner_text("#share")
+            assert share == f"{100 * summary['within_tolerance_share']:.1f} %"
+            assert page.inner_text("#outcomes").split() == [
+                *summary["outcomes"],
+                *map(str, summary["outcomes"].values()),
+            ]
+            widths = page.eval_on_selector_all(
+                "img", "imgs => imgs.map(i => i.complete ? i.naturalWidth : 0)"
+            )
+            assert len(widths) == 3 and all(w > 100 for w in widths), widths
+        finally:
+            browser.close()
